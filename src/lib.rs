@@ -1,0 +1,21 @@
+//! # flumecal
+//!
+//! Finds the contact friction coefficients (sphere-sphere, sphere-base, sphere-wall) with
+//! which a discrete-element simulation reproduces a laboratory granular avalanche down a
+//! tilted flume, then runs the calibrated simulation forward and measures it the way the
+//! lab does (Yang, Chen, Chang & Hsieh, "Choice of Discrete Element Simulation Contact Model
+//! Parameter to Reproduce Laboratory Surface Avalanche").
+//!
+//! The modules follow the mission:
+//! - [`contact`]: linear spring-dashpot constants from material data (Hertz time, restitution,
+//!   Mindlin), per pair kind;
+//! - [`engine`]: the soft-sphere DEM engine (neighbour lists, contact forces, integration);
+//! - [`io`]: atomic writes, strict CSV tables, locks, the Ctrl-C flag.
+#![warn(missing_docs)]
+
+pub mod contact;
+pub mod engine;
+pub mod error;
+pub mod io;
+
+pub use error::{Error, Result};
