@@ -210,8 +210,7 @@ pub fn hertz_contact_time(
     impact_speed: f64,
 ) -> f64 {
     HERTZ_TIME_PREFACTOR
-        * (effective_mass.powi(2)
-            / (effective_radius * effective_modulus.powi(2) * impact_speed))
+        * (effective_mass.powi(2) / (effective_radius * effective_modulus.powi(2) * impact_speed))
             .powf(0.2)
 }
 
@@ -392,6 +391,31 @@ pub struct ContactTable {
 }
 
 impl ContactTable {
+    /// Derives all three kinds for spheres of radius `radius` (m) and material `sphere`
+    /// against each other, a base of material `base` and walls of material `wall`;
+    /// `inputs` in the order sphere-sphere, sphere-base, sphere-wall.
+    pub fn derive(
+        model: &ContactModel,
+        sphere: &Material,
+        base: &Material,
+        wall: &Material,
+        radius: f64,
+        inputs: [PairInput; 3],
+    ) -> Self {
+        let partner = [sphere, base, wall];
+        let kinds = [0, 1, 2].map(|k| {
+            PairParams::derive(
+                PairKind::ALL[k],
+                model,
+                sphere,
+                partner[k],
+                radius,
+                &inputs[k],
+            )
+        });
+        ContactTable { kinds }
+    }
+
     /// The constants of one kind.
     pub fn get(&self, kind: PairKind) -> &PairParams {
         &self.kinds[kind.index()]
@@ -447,7 +471,11 @@ mod tests {
             0.008,
             &input,
         );
-        assert!((p.contact_time / 5.05e-5 - 1.0).abs() < 2e-3, "{}", p.contact_time);
+        assert!(
+            (p.contact_time / 5.05e-5 - 1.0).abs() < 2e-3,
+            "{}",
+            p.contact_time
+        );
         assert!((p.normal_stiffness / 1.05515e7 - 1.0).abs() < 2e-3);
     }
 

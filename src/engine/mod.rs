@@ -1,0 +1,566 @@
+//! The soft-sphere DEM engine.
+//!
+//! - [`state`]: particle arrays (structure of arrays);
+//! - [`walls`]: finite rectangular walls;
+//! - [`neighbor`]: cell grid and Verlet pair list with contact history;
+//! - [`forces`]: the contact law for one contact;
+//! - this module: [`Simulation`], which runs the step loop.
+//!
+//! One step is velocity Verlet in three flat passes: (1) half kick and drift of every sphere,
+//! (2) the force of every candidate pair, written into per-pair slots, (3) for every sphere the
+//! sum of its pair forces in a fixed order, its wall contacts, gravity and the second half kick.
+//! Each pass is parallel over independent items and no sum depends on the thread count, so runs
+//! are bit-identical on any number of threads.
+
+pub mod forces;
+pub mod neighbor;
+pub mod state;
+pub mod walls;
+
+use crate::contact::{ContactTable, PairKind};
+use crate::error::{Error, Result};
+use forces::{contact_force, sphere_sphere, sphere_wall, ContactForce};
+use neighbor::{Grid, NeighborList};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+pub use state::Particles;
+use state::{add, dot, scale, sub};
+pub use walls::Wall;
+
+/// Items per parallel work unit (pairs or spheres).
+const CHUNK: usize = 512;
+
+/// Settings of the integrator and the safety checks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EngineSettings {
+    /// Time step (s).
+    pub time_step: f64,
+    /// Gravity vector (m/s^2).
+    pub gravity: [f64; 3],
+    /// Verlet skin as a fraction of the largest diameter (-).
+    pub skin_fraction: f64,
+    /// Spheres whose centre leaves this box [min, max] (m) are removed; `None` keeps all.
+    pub keep_region: Option<[[f64; 3]; 2]>,
+    /// Largest overlap allowed, as a fraction of the diameter, before the run is stopped (-).
+    pub max_overlap_fraction: f64,
+    /// Steps between health checks (NaN, overlap, escaped spheres, energy).
+    pub check_every: u64,
+}
+
+impl Default for EngineSettings {
+    fn default() -> Self {
+        EngineSettings {
+            time_step: 2e-6,
+            gravity: [0.0, -9.81, 0.0],
+            skin_fraction: 0.1,
+            keep_region: None,
+            max_overlap_fraction: 0.05,
+            check_every: 200,
+        }
+    }
+}
+
+/// A running simulation: spheres, walls, contact constants and the contact history.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Simulation {
+    /// Sphere state.
+    pub particles: Particles,
+    /// Walls.
+    pub walls: Vec<Wall>,
+    /// Contact constants per pair kind.
+    pub contact: ContactTable,
+    /// Integrator settings.
+    pub settings: EngineSettings,
+    /// Verlet list and sphere-sphere contact history.
+    pub neighbors: NeighborList,
+    /// Stored tangential spring force of each (sphere, wall) pair, index sphere * walls + wall (N).
+    pub wall_shear: Vec<[f64; 3]>,
+    /// Simulated time (s).
+    pub time: f64,
+    /// Steps taken.
+    pub steps: u64,
+    /// (id, time) of every sphere removed by the keep region.
+    pub removed: Vec<(u32, f64)>,
+    /// Total energy bound used by the energy check (J), set at the first step.
+    energy_ceiling: Option<f64>,
+    #[serde(skip)]
+    grid: Grid,
+    #[serde(skip)]
+    pair_out: Vec<ContactForce>,
+    #[serde(skip)]
+    ready: bool,
+}
+
+impl Simulation {
+    /// A simulation of `particles` inside `walls`; checks the settings.
+    pub fn new(
+        particles: Particles,
+        walls: Vec<Wall>,
+        contact: ContactTable,
+        settings: EngineSettings,
+    ) -> Result<Self> {
+        if !(settings.time_step.is_finite() && settings.time_step > 0.0) {
+            return Err(Error::config(
+                "time_step",
+                "must be a positive number of seconds",
+            ));
+        }
+        if !(settings.skin_fraction > 0.0 && settings.skin_fraction <= 1.0) {
+            return Err(Error::config("skin_fraction", "must lie in (0, 1]"));
+        }
+        let max_d = 2.0 * particles.radius.iter().copied().fold(0.0, f64::max);
+        let n_walls = walls.len();
+        let n = particles.len();
+        Ok(Simulation {
+            particles,
+            walls,
+            contact,
+            settings,
+            neighbors: NeighborList::new(settings.skin_fraction * max_d),
+            wall_shear: vec![[0.0; 3]; n * n_walls.max(1)],
+            time: 0.0,
+            steps: 0,
+            removed: Vec::new(),
+            energy_ceiling: None,
+            grid: Grid::default(),
+            pair_out: Vec::new(),
+            ready: false,
+        })
+    }
+
+    /// Number of spheres still in the simulation.
+    pub fn len(&self) -> usize {
+        self.particles.len()
+    }
+
+    /// True when every sphere has been removed.
+    pub fn is_empty(&self) -> bool {
+        self.particles.is_empty()
+    }
+
+    /// Advances `n` steps.
+    pub fn run_steps(&mut self, n: u64) -> Result<()> {
+        for _ in 0..n {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// Advances until the simulated time reaches `t_end` (s) (to within half a step).
+    pub fn run_until(&mut self, t_end: f64) -> Result<()> {
+        while self.time + 0.5 * self.settings.time_step < t_end {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// Advances one time step.
+    pub fn step(&mut self) -> Result<()> {
+        let dt = self.settings.time_step;
+        if !self.ready {
+            self.rebuild();
+            self.compute_forces(false);
+            self.ready = true;
+            if self.energy_ceiling.is_none() {
+                self.energy_ceiling = Some(self.energy_bound());
+            }
+        }
+        kick_drift(&mut self.particles, dt);
+        for w in &mut self.walls {
+            w.advance(dt);
+        }
+        if self.needs_rebuild() {
+            self.rebuild();
+        }
+        self.compute_forces(true);
+        self.time += dt;
+        self.steps += 1;
+        if self.steps % self.settings.check_every == 0 {
+            self.check_health()?;
+        }
+        Ok(())
+    }
+
+    fn needs_rebuild(&self) -> bool {
+        if self.neighbors.needs_rebuild(&self.particles) {
+            return true;
+        }
+        match self.settings.keep_region {
+            Some([lo, hi]) => self
+                .particles
+                .position
+                .iter()
+                .any(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a])),
+            None => false,
+        }
+    }
+
+    /// Removes spheres outside the keep region, sorts the rest in cell order, rebuilds the list.
+    fn rebuild(&mut self) {
+        let n_walls = self.walls.len().max(1);
+        if let Some([lo, hi]) = self.settings.keep_region {
+            let keep: Vec<bool> = self
+                .particles
+                .position
+                .iter()
+                .map(|p| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]))
+                .collect();
+            if keep.iter().any(|k| !k) {
+                for (k, &kept) in keep.iter().enumerate() {
+                    if !kept {
+                        self.removed.push((self.particles.id[k], self.time));
+                    }
+                }
+                self.particles.retain(&keep);
+                let mut k = 0;
+                self.wall_shear.retain(|_| {
+                    k += 1;
+                    keep[(k - 1) / n_walls]
+                });
+                // slots moved: the pair list must be rebuilt against the old ids
+                self.remap_after_retain(&keep);
+            }
+        }
+        let cell =
+            2.0 * self.particles.radius.iter().copied().fold(0.0, f64::max) + self.neighbors.skin;
+        let order = neighbor::spatial_order(&self.particles, cell.max(1e-9));
+        let ids_before_sort = self.particles.id.clone();
+        self.particles.permute(&order);
+        let old_wall = std::mem::take(&mut self.wall_shear);
+        self.wall_shear.reserve(old_wall.len());
+        for &k in &order {
+            let k = k as usize;
+            self.wall_shear
+                .extend_from_slice(&old_wall[k * n_walls..(k + 1) * n_walls]);
+        }
+        self.neighbors
+            .rebuild(&self.particles, &ids_before_sort, &mut self.grid);
+    }
+
+    /// After removal, pair slots refer to old slots: rewrite the pair list to the new slots
+    /// dropping pairs with a removed sphere, so history lookup by id keeps working.
+    fn remap_after_retain(&mut self, keep: &[bool]) {
+        let mut new_slot = vec![u32::MAX; keep.len()];
+        let mut next = 0u32;
+        for (k, &kept) in keep.iter().enumerate() {
+            if kept {
+                new_slot[k] = next;
+                next += 1;
+            }
+        }
+        let nl = &mut self.neighbors;
+        let mut pairs = Vec::with_capacity(nl.pairs.len());
+        let mut shear = Vec::with_capacity(nl.shear.len());
+        for (p, s) in nl.pairs.iter().zip(&nl.shear) {
+            let (a, b) = (new_slot[p.i as usize], new_slot[p.j as usize]);
+            if a != u32::MAX && b != u32::MAX {
+                pairs.push(neighbor::Pair { i: a, j: b });
+                shear.push(*s);
+            }
+        }
+        nl.pairs = pairs;
+        nl.shear = shear;
+    }
+
+    /// Pair forces into per-pair slots, then per-sphere sums, walls, gravity, (half kick).
+    fn compute_forces(&mut self, kick: bool) {
+        let dt = self.settings.time_step;
+        let nl = &mut self.neighbors;
+        self.pair_out
+            .resize(nl.pairs.len(), ContactForce::default());
+        let params = *self.contact.get(PairKind::SphereSphere);
+        let p = &self.particles;
+        let pairs = &nl.pairs;
+        nl.shear
+            .par_chunks_mut(CHUNK)
+            .zip(self.pair_out.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(c, (shear, out))| {
+                pair_chunk(p, &pairs[c * CHUNK..], shear, out, &params, dt);
+            });
+
+        let n_walls = self.walls.len().max(1);
+        let walls = &self.walls;
+        let contact = &self.contact;
+        let gravity = self.settings.gravity;
+        let start = &nl.start;
+        let entries = &nl.entries;
+        let pair_out = &self.pair_out;
+        let position = &self.particles.position;
+        let radius = &self.particles.radius;
+        let inv_mass = &self.particles.inv_mass;
+        let inv_inertia = &self.particles.inv_inertia;
+        let half = if kick { 0.5 * dt } else { 0.0 };
+        self.particles
+            .force
+            .par_chunks_mut(CHUNK)
+            .zip(self.particles.torque.par_chunks_mut(CHUNK))
+            .zip(self.particles.velocity.par_chunks_mut(CHUNK))
+            .zip(self.particles.spin.par_chunks_mut(CHUNK))
+            .zip(self.wall_shear.par_chunks_mut(CHUNK * n_walls))
+            .enumerate()
+            .for_each(|(c, ((((force, torque), velocity), spin), wall_shear))| {
+                for k in 0..force.len() {
+                    let slot = c * CHUNK + k;
+                    let mut f = scale(gravity, 1.0 / inv_mass[slot]);
+                    let mut t = [0.0; 3];
+                    for &e in &entries[start[slot] as usize..start[slot + 1] as usize] {
+                        let out = &pair_out[(e >> 1) as usize];
+                        if e & 1 == 0 {
+                            f = add(f, out.force);
+                            t = add(t, out.torque_first);
+                        } else {
+                            f = sub(f, out.force);
+                            t = add(t, out.torque_second);
+                        }
+                    }
+                    for (w, wall) in walls.iter().enumerate() {
+                        let shear = &mut wall_shear[k * n_walls + w];
+                        let Some(touch) =
+                            wall_contact(wall, position[slot], radius[slot], velocity[k], spin[k])
+                        else {
+                            *shear = [0.0; 3];
+                            continue;
+                        };
+                        let out = contact_force(&touch, contact.get(wall.kind), shear, dt);
+                        f = add(f, out.force);
+                        t = add(t, out.torque_first);
+                    }
+                    // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
+                    velocity[k] = add(velocity[k], scale(sub(f, force[k]), half * inv_mass[slot]));
+                    spin[k] = add(spin[k], scale(sub(t, torque[k]), half * inv_inertia[slot]));
+                    force[k] = f;
+                    torque[k] = t;
+                }
+            });
+    }
+
+    /// Kinetic plus gravitational potential energy (J), potential relative to the origin.
+    pub fn mechanical_energy(&self) -> f64 {
+        let p = &self.particles;
+        let potential: f64 = (0..p.len())
+            .map(|k| -dot(self.settings.gravity, p.position[k]) / p.inv_mass[k])
+            .sum();
+        p.kinetic_energy() + potential
+    }
+
+    fn energy_bound(&self) -> f64 {
+        // Contacts only dissipate; the stored elastic energy at the start is at most the work
+        // gravity did compressing the packing. Allow a margin of the energy of lifting all mass
+        // by one diameter.
+        let p = &self.particles;
+        let mass: f64 = p.inv_mass.iter().map(|m| 1.0 / m).sum();
+        let d = 2.0 * p.radius.iter().copied().fold(0.0, f64::max);
+        let g = dot(self.settings.gravity, self.settings.gravity).sqrt();
+        self.mechanical_energy() + mass * g * d + 1e-12
+    }
+
+    /// Elastic energy stored in the normal springs, sum of k_n d_n^2 / 2 (J).
+    pub fn elastic_energy(&self) -> f64 {
+        let p = &self.particles;
+        let k_ss = self.contact.get(PairKind::SphereSphere).normal_stiffness;
+        let mut energy = 0.0;
+        for pr in &self.neighbors.pairs {
+            let (i, j) = (pr.i as usize, pr.j as usize);
+            let d = sub(p.position[j], p.position[i]);
+            let overlap = p.radius[i] + p.radius[j] - dot(d, d).sqrt();
+            if overlap > 0.0 {
+                energy += 0.5 * k_ss * overlap * overlap;
+            }
+        }
+        for (k, &pos) in p.position.iter().enumerate() {
+            for w in &self.walls {
+                if let Some(c) = wall_contact(w, pos, p.radius[k], [0.0; 3], [0.0; 3]) {
+                    energy += 0.5 * self.contact.get(w.kind).normal_stiffness * c.overlap.powi(2);
+                }
+            }
+        }
+        energy
+    }
+
+    /// Number of touching sphere-sphere pairs.
+    pub fn contact_count(&self) -> usize {
+        self.neighbors
+            .shear
+            .iter()
+            .zip(&self.neighbors.pairs)
+            .filter(|(_, pr)| {
+                let (i, j) = (pr.i as usize, pr.j as usize);
+                let d = sub(self.particles.position[j], self.particles.position[i]);
+                let r = self.particles.radius[i] + self.particles.radius[j];
+                dot(d, d) < r * r
+            })
+            .count()
+    }
+
+    /// Largest sphere-sphere overlap as a fraction of the smaller diameter, and its sphere.
+    pub fn max_overlap(&self) -> (f64, Option<usize>) {
+        let p = &self.particles;
+        let mut worst = (0.0, None);
+        for pr in &self.neighbors.pairs {
+            let (i, j) = (pr.i as usize, pr.j as usize);
+            let d = sub(p.position[j], p.position[i]);
+            let overlap = p.radius[i] + p.radius[j] - dot(d, d).sqrt();
+            let frac = overlap / (2.0 * p.radius[i].min(p.radius[j]));
+            if frac > worst.0 {
+                worst = (frac, Some(i));
+            }
+        }
+        for (k, pos) in p.position.iter().enumerate() {
+            for w in self.walls.iter().filter(|w| w.active) {
+                let q = w.closest_point(*pos);
+                let d = sub(*pos, q);
+                let frac = (p.radius[k] - dot(d, d).sqrt()) / (2.0 * p.radius[k]);
+                if frac > worst.0 {
+                    worst = (frac, Some(k));
+                }
+            }
+        }
+        worst
+    }
+
+    /// Checks for NaN, excessive overlap, spheres through walls and energy growth.
+    pub fn check_health(&self) -> Result<()> {
+        let p = &self.particles;
+        let advice = "reduce the time step (e.g. halve it) or check the contact constants";
+        for k in 0..p.len() {
+            let finite = p.position[k]
+                .iter()
+                .chain(&p.velocity[k])
+                .chain(&p.spin[k])
+                .all(|v| v.is_finite());
+            if !finite {
+                return Err(self.failure(k, "position or velocity is not finite", advice));
+            }
+            for w in self.walls.iter().filter(|w| w.active) {
+                if w.plane_distance(p.position[k]) < 0.0 && w.covers(p.position[k]) {
+                    return Err(self.failure(
+                        k,
+                        &format!("sphere id {} passed through wall `{}`", p.id[k], w.name),
+                        advice,
+                    ));
+                }
+            }
+        }
+        let (overlap, who) = self.max_overlap();
+        if overlap > self.settings.max_overlap_fraction {
+            return Err(Error::Numerical {
+                time: self.time,
+                sphere: who.map(|k| p.id[k] as usize),
+                what: format!(
+                    "overlap of {:.1} % of the diameter exceeds the limit of {:.1} %",
+                    100.0 * overlap,
+                    100.0 * self.settings.max_overlap_fraction
+                ),
+                advice: advice.into(),
+            });
+        }
+        if let Some(ceiling) = self.energy_ceiling {
+            let energy = self.mechanical_energy();
+            let moving_walls = self
+                .walls
+                .iter()
+                .any(|w| w.active && w.velocity != [0.0; 3]);
+            if energy > ceiling && !moving_walls {
+                return Err(Error::Numerical {
+                    time: self.time,
+                    sphere: None,
+                    what: format!(
+                        "kinetic + potential energy {energy:.4e} J grew beyond its initial bound {ceiling:.4e} J without a source"
+                    ),
+                    advice: advice.into(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn failure(&self, slot: usize, what: &str, advice: &str) -> Error {
+        Error::Numerical {
+            time: self.time,
+            sphere: Some(self.particles.id[slot] as usize),
+            what: what.into(),
+            advice: advice.into(),
+        }
+    }
+}
+
+/// Contact of a sphere with an active wall, approached from the wall's front side.
+#[inline(always)]
+fn wall_contact(
+    wall: &Wall,
+    position: [f64; 3],
+    radius: f64,
+    velocity: [f64; 3],
+    spin: [f64; 3],
+) -> Option<forces::Contact> {
+    if !wall.active {
+        return None;
+    }
+    let height = wall.plane_distance(position);
+    if height >= radius || height <= 0.0 {
+        return None;
+    }
+    let q = wall.closest_point(position);
+    sphere_wall(position, radius, velocity, spin, q, wall.velocity)
+}
+
+/// First half of velocity Verlet, x += dt (v + dt/2 F/m), leaving in `velocity` (and `spin`)
+/// the prediction v + dt F/m of the end-of-step velocity that the velocity-dependent forces
+/// (dashpots, tangential spring) use; [`Simulation::compute_forces`] corrects it with the new
+/// force to the velocity-Verlet value v + dt/2 (F_old + F_new)/m.
+///
+/// Evaluating the dashpots at the half-step velocity instead would lag them by dt/2 and bias
+/// the restitution by about 0.5 % at dt = tau/50.
+fn kick_drift(p: &mut Particles, dt: f64) {
+    let half = 0.5 * dt;
+    let force = &p.force;
+    let torque = &p.torque;
+    let inv_mass = &p.inv_mass;
+    let inv_inertia = &p.inv_inertia;
+    p.position
+        .par_chunks_mut(CHUNK)
+        .zip(p.velocity.par_chunks_mut(CHUNK))
+        .zip(p.spin.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(c, ((x, v), w))| {
+            for k in 0..x.len() {
+                let s = c * CHUNK + k;
+                let kick = scale(force[s], half * inv_mass[s]);
+                let spin_kick = scale(torque[s], half * inv_inertia[s]);
+                x[k] = add(x[k], scale(add(v[k], kick), dt));
+                v[k] = add(v[k], scale(kick, 2.0));
+                w[k] = add(w[k], scale(spin_kick, 2.0));
+            }
+        });
+}
+
+/// Forces of a run of candidate pairs into their slots.
+fn pair_chunk(
+    p: &Particles,
+    pairs: &[neighbor::Pair],
+    shear: &mut [[f64; 3]],
+    out: &mut [ContactForce],
+    params: &crate::contact::PairParams,
+    dt: f64,
+) {
+    for k in 0..shear.len() {
+        let (i, j) = (pairs[k].i as usize, pairs[k].j as usize);
+        match sphere_sphere(
+            p.position[i],
+            p.position[j],
+            p.radius[i],
+            p.radius[j],
+            p.velocity[i],
+            p.velocity[j],
+            p.spin[i],
+            p.spin[j],
+        ) {
+            Some(c) => out[k] = contact_force(&c, params, &mut shear[k], dt),
+            None => {
+                shear[k] = [0.0; 3];
+                out[k] = ContactForce::default();
+            }
+        }
+    }
+}

@@ -1,0 +1,236 @@
+//! Neighbour search: a cell grid builds a Verlet pair list (each pair once, with a skin),
+//! rebuilt when some sphere has moved more than half the skin.
+//!
+//! Contact history lives in a flat array parallel to the pair list; a rebuild carries it
+//! over to the new list by sphere ids (a sorted search at rebuild time, nothing in the step).
+
+use super::state::{dot, sub, Particles};
+use serde::{Deserialize, Serialize};
+
+/// One candidate pair of sphere slots, `i` and `j` (i's force is the pair force, j gets minus).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Pair {
+    /// First slot.
+    pub i: u32,
+    /// Second slot.
+    pub j: u32,
+}
+
+/// The Verlet list and the per-sphere index of it used to gather forces.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct NeighborList {
+    /// Candidate pairs (centres closer than R_i + R_j + skin at the last rebuild).
+    pub pairs: Vec<Pair>,
+    /// Stored tangential spring force of each pair, the force on `i` (N); zero when not touching.
+    pub shear: Vec<[f64; 3]>,
+    /// For sphere k, `entries[start[k]..start[k+1]]` are its pairs: pair index << 1 | role
+    /// (role 0 = it is `i`, 1 = it is `j`), in pair order.
+    pub start: Vec<u32>,
+    /// See `start`.
+    pub entries: Vec<u32>,
+    /// Centres at the last rebuild (m).
+    pub reference: Vec<[f64; 3]>,
+    /// Skin distance (m).
+    pub skin: f64,
+    /// Number of rebuilds so far.
+    pub rebuilds: u64,
+}
+
+/// Reusable buffers of the cell grid (not part of the state).
+#[derive(Debug, Default, Clone)]
+pub struct Grid {
+    cell_of: Vec<u32>,
+    cell_start: Vec<u32>,
+    cell_items: Vec<u32>,
+}
+
+impl NeighborList {
+    /// An empty list with the given skin (m).
+    pub fn new(skin: f64) -> Self {
+        NeighborList {
+            skin,
+            ..Default::default()
+        }
+    }
+
+    /// Largest squared displacement of any sphere since the last rebuild (m^2).
+    pub fn needs_rebuild(&self, particles: &Particles) -> bool {
+        if self.reference.len() != particles.len() {
+            return true;
+        }
+        let limit = 0.25 * self.skin * self.skin;
+        particles
+            .position
+            .iter()
+            .zip(&self.reference)
+            .any(|(p, r)| {
+                let d = sub(*p, *r);
+                !(dot(d, d) <= limit)
+            })
+    }
+
+    /// Rebuilds the pair list for the current positions, carrying contact history over by id.
+    /// `old_ids` are the sphere ids of the slots the current list refers to.
+    pub fn rebuild(&mut self, particles: &Particles, old_ids: &[u32], grid: &mut Grid) {
+        let history = self.history_by_id(old_ids);
+        let n = particles.len();
+        let max_radius = particles.radius.iter().copied().fold(0.0, f64::max);
+        let cell = (2.0 * max_radius + self.skin).max(1e-9);
+        let (lo, dims) = bounds(&particles.position, cell);
+        let cell_index = |p: [f64; 3]| -> [i64; 3] {
+            [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as i64).clamp(0, dims[a] as i64 - 1))
+        };
+        let flat = |c: [i64; 3]| -> usize {
+            (c[0] as usize * dims[1] + c[1] as usize) * dims[2] + c[2] as usize
+        };
+        let cells = dims[0] * dims[1] * dims[2];
+        // counting sort of spheres into cells
+        grid.cell_of.clear();
+        grid.cell_of.extend(
+            particles
+                .position
+                .iter()
+                .map(|&p| flat(cell_index(p)) as u32),
+        );
+        grid.cell_start.clear();
+        grid.cell_start.resize(cells + 1, 0);
+        for &c in &grid.cell_of {
+            grid.cell_start[c as usize + 1] += 1;
+        }
+        for c in 0..cells {
+            grid.cell_start[c + 1] += grid.cell_start[c];
+        }
+        grid.cell_items.clear();
+        grid.cell_items.resize(n, 0);
+        let mut fill = grid.cell_start.clone();
+        for (k, &c) in grid.cell_of.iter().enumerate() {
+            grid.cell_items[fill[c as usize] as usize] = k as u32;
+            fill[c as usize] += 1;
+        }
+        // pairs: every sphere against spheres of higher slot in the 27 surrounding cells
+        self.pairs.clear();
+        for i in 0..n {
+            let pi = particles.position[i];
+            let ci = cell_index(pi);
+            for dx in -1..=1i64 {
+                for dy in -1..=1i64 {
+                    for dz in -1..=1i64 {
+                        let c = [ci[0] + dx, ci[1] + dy, ci[2] + dz];
+                        if (0..3).any(|a| c[a] < 0 || c[a] >= dims[a] as i64) {
+                            continue;
+                        }
+                        let f = flat(c);
+                        let range = grid.cell_start[f] as usize..grid.cell_start[f + 1] as usize;
+                        for &j in &grid.cell_items[range] {
+                            if (j as usize) <= i {
+                                continue;
+                            }
+                            let reach =
+                                particles.radius[i] + particles.radius[j as usize] + self.skin;
+                            let d = sub(particles.position[j as usize], pi);
+                            if dot(d, d) < reach * reach {
+                                self.pairs.push(Pair { i: i as u32, j });
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // the 27-cell scan visits cells in a fixed order, but sort by (i, j) so the pair order
+        // depends only on slots
+        self.pairs
+            .sort_unstable_by_key(|p| ((p.i as u64) << 32) | p.j as u64);
+        // carry history over by id
+        self.shear.clear();
+        self.shear.extend(self.pairs.iter().map(|p| {
+            let (a, b) = (particles.id[p.i as usize], particles.id[p.j as usize]);
+            let key = (a.min(b), a.max(b));
+            match history.binary_search_by_key(&key, |h| (h.0, h.1)) {
+                Ok(k) => {
+                    let s = history[k].2;
+                    if a < b {
+                        s
+                    } else {
+                        [-s[0], -s[1], -s[2]]
+                    }
+                }
+                Err(_) => [0.0; 3],
+            }
+        }));
+        self.build_index(n);
+        self.reference.clear();
+        self.reference.extend_from_slice(&particles.position);
+        self.rebuilds += 1;
+    }
+
+    /// (smaller id, larger id, shear oriented as the force on the smaller id) of touching pairs.
+    fn history_by_id(&self, ids: &[u32]) -> Vec<(u32, u32, [f64; 3])> {
+        let mut h: Vec<(u32, u32, [f64; 3])> = self
+            .pairs
+            .iter()
+            .zip(&self.shear)
+            .filter(|(_, s)| s[0] != 0.0 || s[1] != 0.0 || s[2] != 0.0)
+            .map(|(p, s)| {
+                let (a, b) = (ids[p.i as usize], ids[p.j as usize]);
+                if a < b {
+                    (a, b, *s)
+                } else {
+                    (b, a, [-s[0], -s[1], -s[2]])
+                }
+            })
+            .collect();
+        h.sort_unstable_by_key(|x| (x.0, x.1));
+        h
+    }
+
+    fn build_index(&mut self, n: usize) {
+        self.start.clear();
+        self.start.resize(n + 1, 0);
+        for p in &self.pairs {
+            self.start[p.i as usize + 1] += 1;
+            self.start[p.j as usize + 1] += 1;
+        }
+        for k in 0..n {
+            self.start[k + 1] += self.start[k];
+        }
+        self.entries.clear();
+        self.entries.resize(self.start[n] as usize, 0);
+        let mut fill = self.start.clone();
+        for (k, p) in self.pairs.iter().enumerate() {
+            for (slot, role) in [(p.i, 0u32), (p.j, 1u32)] {
+                self.entries[fill[slot as usize] as usize] = (k as u32) << 1 | role;
+                fill[slot as usize] += 1;
+            }
+        }
+    }
+}
+
+/// Lower corner and cell counts of a grid of cubes of side `cell` covering all `positions`.
+fn bounds(positions: &[[f64; 3]], cell: f64) -> ([f64; 3], [usize; 3]) {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in positions {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    if positions.is_empty() {
+        return ([0.0; 3], [1, 1, 1]);
+    }
+    // cap the cell count so one stray sphere cannot make the grid huge
+    let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell) as usize + 1).clamp(1, 1024));
+    (lo, dims)
+}
+
+/// A permutation of slots in cell order (x-major), for memory locality.
+pub fn spatial_order(particles: &Particles, cell: f64) -> Vec<u32> {
+    let (lo, dims) = bounds(&particles.position, cell);
+    let key = |p: [f64; 3]| -> usize {
+        let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
+        (c[0] * dims[1] + c[1]) * dims[2] + c[2]
+    };
+    let mut order: Vec<u32> = (0..particles.len() as u32).collect();
+    order.sort_by_key(|&k| (key(particles.position[k as usize]), k));
+    order
+}

@@ -1,0 +1,381 @@
+//! Engine physics against known answers (issue: DEM engine core). Tolerances are stated per test.
+
+use flumecal::contact::{ContactModel, ContactTable, Material, PairInput, PairKind};
+use flumecal::engine::walls::closed_box;
+use flumecal::engine::{EngineSettings, Particles, Simulation, Wall};
+use nalgebra::Vector3;
+
+const RADIUS: f64 = 0.008;
+const DENSITY: f64 = 2540.0;
+
+fn table(restitution: f64, friction: [f64; 3]) -> ContactTable {
+    let inputs = friction.map(|f| PairInput {
+        restitution,
+        friction: f,
+    });
+    ContactTable::derive(
+        &ContactModel::default(),
+        &Material::GLASS,
+        &Material::ALUMINIUM,
+        &Material::GLASS,
+        RADIUS,
+        inputs,
+    )
+}
+
+fn settings(dt: f64, gravity: [f64; 3]) -> EngineSettings {
+    EngineSettings {
+        time_step: dt,
+        gravity,
+        ..Default::default()
+    }
+}
+
+/// Linear interpolation of the time at which `gap` crosses zero between two steps.
+fn crossing(t0: f64, g0: f64, t1: f64, g1: f64) -> f64 {
+    t0 + (t1 - t0) * g0 / (g0 - g1)
+}
+
+/// Runs a head-on collision; returns (restitution, contact duration) measured.
+fn head_on(
+    mut sim: Simulation,
+    gap: impl Fn(&Simulation) -> f64,
+    speed: impl Fn(&Simulation) -> f64,
+) -> (f64, f64) {
+    let v_before = speed(&sim);
+    let (mut start, mut end) = (None, None);
+    let mut last = (sim.time, gap(&sim));
+    while end.is_none() {
+        sim.step().unwrap();
+        let now = (sim.time, gap(&sim));
+        if last.1 >= 0.0 && now.1 < 0.0 {
+            start = Some(crossing(last.0, last.1, now.0, now.1));
+        }
+        if start.is_some() && last.1 < 0.0 && now.1 >= 0.0 {
+            end = Some(crossing(last.0, last.1, now.0, now.1));
+        }
+        last = now;
+        assert!(sim.time < 1.0, "contact never ended");
+    }
+    // a few steps more so nothing touches
+    sim.run_steps(5).unwrap();
+    (-speed(&sim) / v_before, end.unwrap() - start.unwrap())
+}
+
+#[test]
+fn head_on_sphere_sphere_restitution_and_duration_within_half_percent() {
+    let c = table(0.9, [0.3; 3]);
+    let p = *c.get(PairKind::SphereSphere);
+    let dt = p.contact_time / 50.0;
+    let mut particles = Particles::default();
+    particles.push(0, [0.0, 0.0, 0.0], RADIUS, DENSITY);
+    particles.push(1, [2.0 * RADIUS + 1e-4, 0.0, 0.0], RADIUS, DENSITY);
+    particles.velocity[0] = [0.5, 0.0, 0.0];
+    particles.velocity[1] = [-0.5, 0.0, 0.0];
+    let sim = Simulation::new(particles, vec![], c, settings(dt, [0.0; 3])).unwrap();
+    let id_gap = |s: &Simulation| {
+        let a = s.particles.id.iter().position(|&i| i == 0).unwrap();
+        let b = 1 - a;
+        (s.particles.position[b][0] - s.particles.position[a][0]).abs() - 2.0 * RADIUS
+    };
+    let rel_speed = |s: &Simulation| {
+        let a = s.particles.id.iter().position(|&i| i == 0).unwrap();
+        s.particles.velocity[a][0] - s.particles.velocity[1 - a][0]
+    };
+    let (e, tau) = head_on(sim, id_gap, rel_speed);
+    assert!((e / 0.9 - 1.0).abs() < 0.005, "restitution {e}");
+    assert!(
+        (tau / p.contact_time - 1.0).abs() < 0.005,
+        "duration {tau} vs {}",
+        p.contact_time
+    );
+}
+
+#[test]
+fn head_on_sphere_wall_restitution_and_duration_within_half_percent() {
+    let c = table(0.85, [0.3; 3]);
+    let p = *c.get(PairKind::SphereBase);
+    let dt = p.contact_time / 50.0;
+    let mut particles = Particles::default();
+    particles.push(0, [0.05, RADIUS + 1e-4, 0.05], RADIUS, DENSITY);
+    particles.velocity[0] = [0.0, -1.0, 0.0];
+    let base = Wall::rectangle(
+        "base",
+        PairKind::SphereBase,
+        Vector3::zeros(),
+        Vector3::new(0.0, 0.0, 0.1),
+        Vector3::new(0.1, 0.0, 0.0),
+    );
+    let sim = Simulation::new(particles, vec![base], c, settings(dt, [0.0; 3])).unwrap();
+    let (e, tau) = head_on(
+        sim,
+        |s| s.particles.position[0][1] - RADIUS,
+        |s| s.particles.velocity[0][1],
+    );
+    assert!((e / 0.85 - 1.0).abs() < 0.005, "restitution {e}");
+    assert!(
+        (tau / p.contact_time - 1.0).abs() < 0.005,
+        "duration {tau} vs {}",
+        p.contact_time
+    );
+}
+
+/// A sphere resting on an incline of `theta_deg`, friction `f` with the base; returns the
+/// measured (acceleration along the slope, spin acceleration) averaged over 40 ms.
+fn incline(theta_deg: f64, f: f64) -> (f64, f64) {
+    let c = table(0.9, [0.3, f, 0.3]);
+    let g = 9.81;
+    let theta = theta_deg.to_radians();
+    let gravity = [g * theta.sin(), -g * theta.cos(), 0.0];
+    let mut particles = Particles::default();
+    let mass = DENSITY * 4.0 / 3.0 * std::f64::consts::PI * RADIUS.powi(3);
+    let sag = mass * g * theta.cos() / c.get(PairKind::SphereBase).normal_stiffness;
+    particles.push(0, [0.05, RADIUS - sag, 0.05], RADIUS, DENSITY);
+    let base = Wall::rectangle(
+        "base",
+        PairKind::SphereBase,
+        Vector3::zeros(),
+        Vector3::new(0.0, 0.0, 0.1),
+        Vector3::new(1.0, 0.0, 0.0),
+    );
+    let mut sim = Simulation::new(particles, vec![base], c, settings(2e-6, gravity)).unwrap();
+    sim.run_until(0.01).unwrap();
+    let (t0, v0, w0) = (
+        sim.time,
+        sim.particles.velocity[0][0],
+        sim.particles.spin[0][2],
+    );
+    sim.run_until(0.05).unwrap();
+    let (t1, v1, w1) = (
+        sim.time,
+        sim.particles.velocity[0][0],
+        sim.particles.spin[0][2],
+    );
+    ((v1 - v0) / (t1 - t0), (w1 - w0) / (t1 - t0))
+}
+
+#[test]
+fn incline_rolls_below_threshold_and_slips_above_within_one_percent() {
+    let g = 9.81;
+    let theta = 19f64.to_radians();
+    // tan(19 deg) = 0.344 < (7/2) 0.2 = 0.7: rolls without slip, a = (5/7) g sin(theta),
+    // spin acceleration -a/R about z (x downstream, y up: rolling forward spins clockwise).
+    let (a, alpha) = incline(19.0, 0.2);
+    let expect = 5.0 / 7.0 * g * theta.sin();
+    assert!(
+        (a / expect - 1.0).abs() < 0.01,
+        "rolling a = {a}, expected {expect}"
+    );
+    assert!(
+        (-alpha * RADIUS / expect - 1.0).abs() < 0.01,
+        "rolling alpha = {alpha}"
+    );
+    // tan(19 deg) = 0.344 > (7/2) 0.05 = 0.175: slips, a = g (sin - f cos),
+    // spin acceleration from the friction torque: alpha = 5 f g cos / (2 R).
+    let f = 0.05;
+    let (a, alpha) = incline(19.0, f);
+    let expect = g * (theta.sin() - f * theta.cos());
+    let expect_alpha = 5.0 * f * g * theta.cos() / (2.0 * RADIUS);
+    assert!(
+        (a / expect - 1.0).abs() < 0.01,
+        "slipping a = {a}, expected {expect}"
+    );
+    assert!(
+        (-alpha / expect_alpha - 1.0).abs() < 0.01,
+        "slipping alpha = {alpha}, expected {expect_alpha}"
+    );
+}
+
+/// Oblique impact on a wall at `angle_deg` from the normal, speed 1 m/s, friction `f`, no
+/// gravity; returns (normal impulse, tangential impulse, spin after) per unit mass.
+fn oblique(angle_deg: f64, f: f64) -> (f64, f64, f64) {
+    let c = table(0.9, [f; 3]);
+    let a = angle_deg.to_radians();
+    let mut particles = Particles::default();
+    particles.push(0, [0.05, RADIUS + 1e-5, 0.05], RADIUS, DENSITY);
+    particles.velocity[0] = [a.sin(), -a.cos(), 0.0];
+    let base = Wall::rectangle(
+        "base",
+        PairKind::SphereBase,
+        Vector3::zeros(),
+        Vector3::new(0.0, 0.0, 0.1),
+        Vector3::new(1.0, 0.0, 0.0),
+    );
+    let dt = c.get(PairKind::SphereBase).contact_time / 100.0;
+    let mut sim = Simulation::new(particles, vec![base], c, settings(dt, [0.0; 3])).unwrap();
+    let v0 = sim.particles.velocity[0];
+    while sim.particles.position[0][1] < RADIUS + 2e-5 || sim.time < 1e-5 {
+        sim.step().unwrap();
+    }
+    let v1 = sim.particles.velocity[0];
+    (v1[1] - v0[1], v0[0] - v1[0], sim.particles.spin[0][2])
+}
+
+#[test]
+fn oblique_impact_sticks_at_small_angles_and_slides_at_large_ones() {
+    let f = 0.3;
+    // Chung & Ooi (2011) test 4: beyond the gross-sliding angle the tangential impulse is
+    // f times the normal impulse (within 1 %), and the spin is 5 J_t / (2 R) per unit mass.
+    let (jn, jt, spin) = oblique(80.0, f);
+    assert!(
+        (jt / (f * jn) - 1.0).abs() < 0.01,
+        "sliding: J_t/J_n = {}",
+        jt / jn
+    );
+    assert!(
+        (-spin * 2.0 * RADIUS / (5.0 * jt) - 1.0).abs() < 0.01,
+        "spin {spin}"
+    );
+    // a near-normal impact sticks: the tangential impulse stays well below the Coulomb limit
+    let (jn, jt, _) = oblique(5.0, f);
+    assert!(jt.abs() < 0.8 * f * jn, "sticking: J_t/J_n = {}", jt / jn);
+}
+
+fn random_spheres(n: usize, lo: [f64; 3], hi: [f64; 3], seed: u64) -> Particles {
+    // a loose lattice with jitter, so nothing overlaps at the start
+    let mut rng = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    let mut next = move || {
+        rng = rng
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (rng >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let pitch = 2.0 * RADIUS * 1.25;
+    let counts = [0, 1, 2].map(|a| (((hi[a] - lo[a]) - 2.0 * RADIUS) / pitch) as usize + 1);
+    let mut p = Particles::default();
+    'fill: for iy in 0..counts[1] {
+        for ix in 0..counts[0] {
+            for iz in 0..counts[2] {
+                if p.len() == n {
+                    break 'fill;
+                }
+                let jitter = 0.1 * RADIUS;
+                let pos = [
+                    lo[0] + RADIUS * 1.1 + ix as f64 * pitch + jitter * (next() - 0.5),
+                    lo[1] + RADIUS * 1.1 + iy as f64 * pitch + jitter * (next() - 0.5),
+                    lo[2] + RADIUS * 1.1 + iz as f64 * pitch + jitter * (next() - 0.5),
+                ];
+                p.push(p.len() as u32, pos, RADIUS, DENSITY);
+                let k = p.len() - 1;
+                p.velocity[k] = [next() - 0.5, next() - 0.5, next() - 0.5];
+            }
+        }
+    }
+    assert_eq!(p.len(), n, "box too small for {n} spheres");
+    p
+}
+
+#[test]
+fn frictionless_elastic_box_conserves_energy_to_1e4_over_1e5_steps() {
+    let c = table(1.0, [0.0; 3]);
+    let (lo, hi) = ([0.0; 3], [0.12, 0.12, 0.12]);
+    let particles = random_spheres(60, lo, hi, 7);
+    let dt = c.shortest_contact_time() / 50.0;
+    let mut sim = Simulation::new(
+        particles,
+        closed_box(lo, hi),
+        c,
+        settings(dt, [0.0, -9.81, 0.0]),
+    )
+    .unwrap();
+    sim.step().unwrap();
+    let e0 = sim.mechanical_energy() + sim.elastic_energy();
+    let mut worst: f64 = 0.0;
+    for _ in 0..100 {
+        sim.run_steps(1000).unwrap();
+        let e = sim.mechanical_energy() + sim.elastic_energy();
+        worst = worst.max((e - e0).abs() / e0.abs());
+    }
+    assert!(
+        sim.neighbors.rebuilds > 10,
+        "the test must exercise rebuilds"
+    );
+    assert!(worst < 1e-4, "relative energy drift {worst}");
+}
+
+#[test]
+fn isolated_cluster_conserves_momentum_to_round_off() {
+    let c = table(0.8, [0.4; 3]);
+    let particles = random_spheres(200, [0.0; 3], [0.15, 0.15, 0.1], 3);
+    let p0 = particles.momentum();
+    let scale: f64 = (0..particles.len()).map(|k| particles.mass(k)).sum();
+    let mut sim = Simulation::new(particles, vec![], c, settings(2e-6, [0.0; 3])).unwrap();
+    sim.run_steps(20_000).unwrap();
+    assert!(sim.contact_count() > 0 || sim.neighbors.rebuilds > 1);
+    let p1 = sim.particles.momentum();
+    for a in 0..3 {
+        // round-off: 1e-12 of the total mass times 1 m/s
+        assert!(
+            (p1[a] - p0[a]).abs() < 1e-12 * scale,
+            "axis {a}: {} vs {}",
+            p1[a],
+            p0[a]
+        );
+    }
+}
+
+#[test]
+fn five_hundred_spheres_settle_in_a_box() {
+    let c = table(0.9, [0.3; 3]);
+    let (lo, hi) = ([0.0; 3], [0.15, 0.4, 0.15]);
+    let mut particles = random_spheres(500, lo, [0.15, 0.3, 0.15], 11);
+    for v in &mut particles.velocity {
+        *v = [0.0; 3];
+    }
+    let mut sim = Simulation::new(
+        particles,
+        closed_box(lo, hi),
+        c,
+        settings(2e-6, [0.0, -9.81, 0.0]),
+    )
+    .unwrap();
+    let mut worst: f64 = 0.0;
+    while sim.time < 0.8 {
+        sim.run_steps(500).unwrap();
+        worst = worst.max(sim.max_overlap().0);
+    }
+    let max_speed = sim
+        .particles
+        .velocity
+        .iter()
+        .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
+        .fold(0.0, f64::max);
+    assert_eq!(sim.len(), 500);
+    for p in &sim.particles.position {
+        assert!(
+            (0..3).all(|a| p[a] > lo[a] && p[a] < hi[a]),
+            "escaped: {p:?}"
+        );
+    }
+    assert!(worst < 0.01, "largest overlap {worst} of D");
+    assert!(max_speed < 0.01, "still moving at {max_speed} m/s");
+}
+
+#[test]
+fn same_result_on_one_and_two_threads_and_twice() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let c = table(0.9, [0.3; 3]);
+            let (lo, hi) = ([0.0; 3], [0.3, 0.4, 0.15]);
+            let particles = random_spheres(1500, lo, hi, 5);
+            let mut s = Simulation::new(
+                particles,
+                closed_box(lo, hi),
+                c,
+                settings(2e-6, [1.0, -9.81, 0.0]),
+            )
+            .unwrap();
+            s.run_steps(3000).unwrap();
+            s.particles
+        })
+    };
+    let one = run(1);
+    assert_eq!(one, run(1), "two runs on one thread differ");
+    assert_eq!(one, run(2), "one and two threads differ");
+}
