@@ -218,8 +218,13 @@ fn bounds(positions: &[[f64; 3]], cell: f64) -> ([f64; 3], [usize; 3]) {
     if positions.is_empty() {
         return ([0.0; 3], [1, 1, 1]);
     }
-    // cap the cell count so one stray sphere cannot make the grid huge
-    let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell) as usize + 1).clamp(1, 1024));
+    // cap the cell count (at 64 per axis beyond the first 2^18 cells in all) so that stray
+    // spheres cannot make the grid huge; spheres beyond the last cell share it (still exact)
+    let mut dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell) as usize + 1).max(1));
+    while dims.iter().product::<usize>() > (1 << 18).max(8 * positions.len()) {
+        let widest = (0..3).max_by_key(|&a| dims[a]).unwrap_or(0);
+        dims[widest] = (dims[widest] / 2).max(1);
+    }
     (lo, dims)
 }
 
