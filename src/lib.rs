@@ -17,5 +17,7 @@ pub mod contact;
 pub mod engine;
 pub mod error;
 pub mod io;
+pub mod measure;
+pub mod plot;
 
 pub use error::{Error, Result};

@@ -1,0 +1,18 @@
+//! Measurements done alike on simulation and experiment (PHYSICS.md, "Measurements"):
+//! projected area, PTV bulk velocity profiles and tracer trajectories, plus the frame
+//! snapshot files they are computed from.
+//!
+//! Frame: x downstream along the flume base, y normal to the base, z across the width; the
+//! camera looks at the sidewall z = 0. Lengths in m, times in s, velocities in m/s.
+
+pub mod area;
+pub mod frames;
+pub mod overlap;
+pub mod profiles;
+pub mod trajectories;
+pub mod velocity;
+
+pub use area::{projected_area, AreaSettings};
+pub use frames::{frame_at, list_frames, ptv_frame_velocities, read_frame, write_frame, Frame};
+pub use overlap::disc_rectangle_overlap;
+pub use velocity::{bulk_velocity, depth_profile, ptv_velocity, ProfilePoint, WallFilter};
