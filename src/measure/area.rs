@@ -63,8 +63,10 @@ pub fn projected_area(centres: &[[f64; 3]], diameters: &[f64], settings: &AreaSe
         return 0.0;
     }
     discs.sort_unstable_by(|a, b| (a.1 - a.2).total_cmp(&(b.1 - b.2)));
-    let mut active: Vec<(f64, f64, f64)> = Vec::with_capacity(64);
-    let mut chords: Vec<(f64, f64)> = Vec::with_capacity(64);
+    // Active discs with their current chord (a, b): kept in the order of the previous strip's
+    // chord starts, so that re-sorting each strip is a cheap insertion sort (chords change
+    // order rarely between neighbouring strips).
+    let mut active: Vec<Chord> = Vec::with_capacity(256);
     let mut next = 0; // first disc not yet activated
     let mut covered = 0.0; // sum of covered chord lengths over strips (m)
     // First strip whose mid-height can meet the lowest disc.
@@ -72,10 +74,11 @@ pub fn projected_area(centres: &[[f64; 3]], diameters: &[f64], settings: &AreaSe
     loop {
         let ym = (k as f64 + 0.5) * h;
         while next < discs.len() && discs[next].1 - discs[next].2 <= ym {
-            active.push(discs[next]);
+            let (cx, cy, r) = discs[next];
+            active.push(Chord { cx, cy, r, a: cx, b: cx });
             next += 1;
         }
-        active.retain(|&(_, cy, r)| cy + r > ym);
+        active.retain(|c| c.cy + c.r > ym);
         if active.is_empty() {
             if next >= discs.len() {
                 break;
@@ -84,19 +87,40 @@ pub fn projected_area(centres: &[[f64; 3]], diameters: &[f64], settings: &AreaSe
             k = strip_index(discs[next].1 - discs[next].2, h).max(k + 1);
             continue;
         }
-        chords.clear();
-        for &(cx, cy, r) in &active {
-            let dy = ym - cy;
-            let half = (r * r - dy * dy).max(0.0).sqrt();
-            let (a, b) = ((cx - half).max(x0), (cx + half).min(x1));
-            if b > a {
-                chords.push((a, b));
-            }
+        for c in active.iter_mut() {
+            let dy = ym - c.cy;
+            let half = (c.r * c.r - dy * dy).max(0.0).sqrt();
+            c.a = (c.cx - half).max(x0);
+            c.b = (c.cx + half).min(x1);
         }
-        covered += union_length(&mut chords);
+        insertion_sort(&mut active);
+        covered += union_length(&active);
         k += 1;
     }
     covered * h
+}
+
+/// An active disc and its chord `[a, b]` (m) on the current scanline.
+#[derive(Debug, Clone, Copy)]
+struct Chord {
+    cx: f64,
+    cy: f64,
+    r: f64,
+    a: f64,
+    b: f64,
+}
+
+/// Sorts by chord start; linear time on nearly sorted input.
+fn insertion_sort(v: &mut [Chord]) {
+    for i in 1..v.len() {
+        let x = v[i];
+        let mut j = i;
+        while j > 0 && v[j - 1].a > x.a {
+            v[j] = v[j - 1];
+            j -= 1;
+        }
+        v[j] = x;
+    }
 }
 
 /// Index k >= 0 of the first strip whose mid-height (k + 1/2) h is at or above `y`.
@@ -109,19 +133,18 @@ fn strip_index(y: f64, h: f64) -> u64 {
     }
 }
 
-/// Total length covered by the union of the intervals (sorted in place).
-fn union_length(intervals: &mut [(f64, f64)]) -> f64 {
-    intervals.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+/// Total length covered by the union of the chords (sorted by start; empty chords count 0).
+fn union_length(chords: &[Chord]) -> f64 {
     let mut total = 0.0;
     let mut current: Option<(f64, f64)> = None;
-    for &(a, b) in intervals.iter() {
+    for c in chords.iter().filter(|c| c.b > c.a) {
         match current {
-            Some((ca, cb)) if a <= cb => current = Some((ca, cb.max(b))),
+            Some((ca, cb)) if c.a <= cb => current = Some((ca, cb.max(c.b))),
             Some((ca, cb)) => {
                 total += cb - ca;
-                current = Some((a, b));
+                current = Some((c.a, c.b));
             }
-            None => current = Some((a, b)),
+            None => current = Some((c.a, c.b)),
         }
     }
     if let Some((ca, cb)) = current {
