@@ -135,15 +135,24 @@ pub fn frame_at(dir: &Path, t: f64, tolerance: f64) -> Result<Frame> {
     }
 }
 
+/// A time (s) rounded to the microsecond resolution of frame files, for messages.
+fn show(t: f64) -> f64 {
+    (t * 1e6).round() / 1e6
+}
+
 fn missing_message(frames: &[(f64, PathBuf)], t: f64, tolerance: f64) -> String {
     if frames.is_empty() {
-        return format!("no frame files (frame_t<microseconds>us.csv) in this folder; t = {t} s was asked for");
+        return format!(
+            "no frame files (frame_t<microseconds>us.csv) in this folder; t = {} s was asked for",
+            show(t)
+        );
     }
     let below = frames.iter().rev().find(|f| f.0 <= t).map(|f| f.0);
     let above = frames.iter().find(|f| f.0 >= t).map(|f| f.0);
-    let near: Vec<String> = [below, above].iter().flatten().map(|v| format!("{v} s")).collect();
+    let near: Vec<String> = [below, above].iter().flatten().map(|v| format!("{} s", show(*v))).collect();
     format!(
-        "no frame within {tolerance} s of t = {t} s; nearest available: {} (frames span {} s to {} s); save frames more often or choose other times",
+        "no frame within {tolerance} s of t = {} s; nearest available: {} (frames span {} s to {} s); save frames more often or choose other times",
+        show(t),
         near.join(" and "),
         frames[0].0,
         frames[frames.len() - 1].0
