@@ -1,1 +1,469 @@
-//! SVG plots.
+//! SVG plots of the measurements: projected-area curve, velocity depth profiles, tracer
+//! trajectories and the calibration objective.
+//!
+//! Each plot is rendered into a string with plotters' SVG backend and written atomically.
+//! Axis labels carry SI units.
+
+use crate::error::{Error, Result};
+use crate::io;
+use crate::measure::profiles::{MeasuredPoint, ProfileRow};
+use crate::measure::trajectories::{Tracer, TracerTrack};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+
+type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
+
+const FONT: &str = "sans-serif";
+
+/// Distinct line colours (the tab10 palette).
+const COLOURS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+fn colour(i: usize) -> RGBColor {
+    COLOURS[i % COLOURS.len()]
+}
+
+/// Renders an SVG of `size` pixels with `draw` and writes it atomically to `path`.
+fn render(path: &Path, size: (u32, u32), draw: impl FnOnce(&Area) -> DrawResult) -> Result<()> {
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+        let drawn = root
+            .fill(&WHITE)
+            .map_err(|e| e.into())
+            .and_then(|_| draw(&root))
+            .and_then(|_| root.present().map_err(|e| e.into()));
+        drawn.map_err(|e| Error::io(path, std::io::Error::other(format!("drawing the plot: {e}"))))?;
+    }
+    io::write_atomic(path, svg.as_bytes())
+}
+
+/// Range of the finite values, widened by 5 % each side (or to +-0.5 around a single value);
+/// `fallback` when there is none.
+fn span(values: impl IntoIterator<Item = f64>, fallback: (f64, f64)) -> (f64, f64) {
+    let (lo, hi) = values
+        .into_iter()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    if lo > hi {
+        return fallback;
+    }
+    if hi - lo <= 1e-12 * hi.abs().max(1.0) {
+        return (lo - 0.5 * lo.abs().max(1e-3), hi + 0.5 * hi.abs().max(1e-3));
+    }
+    let pad = 0.05 * (hi - lo);
+    (lo - pad, hi + pad)
+}
+
+/// Area curve A/A0 against t (s): `simulated` and optional `measured` (t, A/A0) points and
+/// an optional shaded `band` (t, low, high), e.g. the experimental scatter.
+pub fn plot_area(
+    path: &Path,
+    simulated: &[(f64, f64)],
+    measured: Option<&[(f64, f64)]>,
+    band: Option<&[(f64, f64, f64)]>,
+    title: &str,
+) -> Result<()> {
+    let measured = measured.unwrap_or(&[]);
+    let band = band.unwrap_or(&[]);
+    let ts = simulated.iter().map(|p| p.0).chain(measured.iter().map(|p| p.0)).chain(band.iter().map(|b| b.0));
+    let (_, t1) = span(ts, (0.0, 1.0));
+    let vs = simulated.iter().map(|p| p.1).chain(measured.iter().map(|p| p.1)).chain(band.iter().map(|b| b.2));
+    let (_, a1) = span(vs.chain([1.0]), (0.0, 1.0));
+    render(path, (800, 500), |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 22))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(65)
+            .build_cartesian_2d(0.0..t1.max(1e-3), 0.0..a1)?;
+        chart
+            .configure_mesh()
+            .x_desc("time t [s]")
+            .y_desc("projected area A/A0 [-]")
+            .label_style((FONT, 15))
+            .axis_desc_style((FONT, 17))
+            .draw()?;
+        let good = |v: &&(f64, f64, f64)| v.0.is_finite() && v.1.is_finite() && v.2.is_finite();
+        let band: Vec<&(f64, f64, f64)> = band.iter().filter(good).collect();
+        if !band.is_empty() {
+            let shade = colour(7).mix(0.3);
+            let outline: Vec<(f64, f64)> = band
+                .iter()
+                .map(|b| (b.0, b.1))
+                .chain(band.iter().rev().map(|b| (b.0, b.2)))
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline, shade.filled())))?
+                .label("experimental range")
+                .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled()));
+        }
+        let sim: Vec<(f64, f64)> = simulated.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+        if !sim.is_empty() {
+            let c = colour(0);
+            chart
+                .draw_series(LineSeries::new(sim, c.stroke_width(2)))?
+                .label("simulated")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+        let meas: Vec<(f64, f64)> = measured.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+        if !meas.is_empty() {
+            let c = colour(1);
+            chart
+                .draw_series(meas.into_iter().map(|p| Circle::new(p, 3, c.filled())))?
+                .label("measured")
+                .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font((FONT, 15))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// Sorted distinct values (relative tolerance 1e-9).
+fn distinct(values: impl IntoIterator<Item = f64>) -> Vec<f64> {
+    let mut v: Vec<f64> = values.into_iter().filter(|v| v.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    v.dedup_by(|a, b| (*a - *b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs())));
+    v
+}
+
+fn near(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()))
+}
+
+/// Velocity depth profiles, one panel per station x (left to right), depth y (m) up and
+/// u (m/s) across, one colour per time; `simulated` as lines, `measured` as points.
+pub fn plot_profiles(
+    path: &Path,
+    simulated: &[ProfileRow],
+    measured: Option<&[MeasuredPoint]>,
+    title: &str,
+) -> Result<()> {
+    let measured = measured.unwrap_or(&[]);
+    let xs = distinct(simulated.iter().map(|r| r.x).chain(measured.iter().map(|p| p.x)));
+    let ts = distinct(simulated.iter().map(|r| r.t).chain(measured.iter().map(|p| p.t)));
+    let us = simulated.iter().map(|r| r.u_x).chain(measured.iter().map(|p| p.u));
+    let (u0, u1) = span(us.chain([0.0]), (0.0, 1.0));
+    let (_, y1) = span(simulated.iter().map(|r| r.y).chain(measured.iter().map(|p| p.y)), (0.0, 0.1));
+    let panels = xs.len().max(1);
+    render(path, (330 * panels as u32 + 40, 520), |root| {
+        let root = root.titled(title, (FONT, 22))?;
+        let areas = root.split_evenly((1, panels));
+        for (k, area) in areas.iter().enumerate() {
+            let caption = xs.get(k).map(|x| format!("x = {} m", round(*x))).unwrap_or_default();
+            let mut chart = ChartBuilder::on(area)
+                .caption(caption, (FONT, 17))
+                .margin(10)
+                .x_label_area_size(45)
+                .y_label_area_size(if k == 0 { 65 } else { 45 })
+                .build_cartesian_2d(u0..u1, 0.0..y1)?;
+            let mut mesh = chart.configure_mesh();
+            mesh.x_desc("u [m/s]").label_style((FONT, 14)).axis_desc_style((FONT, 16)).x_labels(5);
+            if k == 0 {
+                mesh.y_desc("depth y [m]");
+            }
+            mesh.draw()?;
+            let Some(&x) = xs.get(k) else { continue };
+            for (i, &t) in ts.iter().enumerate() {
+                let c = colour(i);
+                let mut line: Vec<(f64, f64)> = simulated
+                    .iter()
+                    .filter(|r| near(r.x, x) && near(r.t, t) && r.u_x.is_finite())
+                    .map(|r| (r.u_x, r.y))
+                    .collect();
+                line.sort_by(|a, b| a.1.total_cmp(&b.1));
+                if !line.is_empty() {
+                    let s = chart.draw_series(LineSeries::new(line, c.stroke_width(2)))?;
+                    if k == 0 {
+                        s.label(format!("t = {} s", round(t)))
+                            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                    }
+                }
+                let points: Vec<(f64, f64)> = measured
+                    .iter()
+                    .filter(|p| near(p.x, x) && near(p.t, t))
+                    .map(|p| (p.u, p.y))
+                    .collect();
+                if !points.is_empty() {
+                    let s = chart.draw_series(points.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
+                    if k == 0 {
+                        s.label(format!("t = {} s measured", round(t)))
+                            .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
+                    }
+                }
+            }
+            if k == 0 && !ts.is_empty() {
+                chart
+                    .configure_series_labels()
+                    .position(SeriesLabelPosition::UpperLeft)
+                    .label_font((FONT, 13))
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .draw()?;
+            }
+        }
+        Ok(())
+    })
+}
+
+/// A value rounded to 6 significant decimals for labels (0.30000000000000004 -> 0.3).
+fn round(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
+}
+
+/// Tracer trajectories in the sidewall plane (x, y in m): `simulated` paths as lines and
+/// the `measured` tracer paths (start and later points) as points of the same colour.
+pub fn plot_trajectories(
+    path: &Path,
+    simulated: &[TracerTrack],
+    measured: Option<&[Tracer]>,
+    title: &str,
+) -> Result<()> {
+    let measured = measured.unwrap_or(&[]);
+    let all_x = simulated
+        .iter()
+        .flat_map(|t| t.path.iter().map(|p| p.1[0]))
+        .chain(measured.iter().flat_map(|t| std::iter::once(t.start[0]).chain(t.path.iter().map(|p| p.1[0]))));
+    let all_y = simulated
+        .iter()
+        .flat_map(|t| t.path.iter().map(|p| p.1[1]))
+        .chain(measured.iter().flat_map(|t| std::iter::once(t.start[1]).chain(t.path.iter().map(|p| p.1[1]))));
+    let (x0, x1) = span(all_x, (0.0, 1.0));
+    let (_, y1) = span(all_y.chain([0.0]), (0.0, 0.2));
+    render(path, (900, 500), |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 22))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(65)
+            .build_cartesian_2d(x0..x1, 0.0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc("downstream x [m]")
+            .y_desc("height y [m]")
+            .label_style((FONT, 15))
+            .axis_desc_style((FONT, 17))
+            .draw()?;
+        for (i, tr) in simulated.iter().enumerate() {
+            let c = colour(i);
+            let line: Vec<(f64, f64)> = tr.path.iter().map(|p| (p.1[0], p.1[1])).collect();
+            chart
+                .draw_series(LineSeries::new(line, c.stroke_width(2)))?
+                .label(format!("tracer {} (sphere {})", tr.tracer, tr.sphere_id))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+        for (i, tr) in measured.iter().enumerate() {
+            let c = simulated.iter().position(|s| s.tracer == tr.id).map(colour).unwrap_or(colour(i));
+            let points: Vec<(f64, f64)> = std::iter::once((tr.start[0], tr.start[1]))
+                .chain(tr.path.iter().map(|p| (p.1[0], p.1[1])))
+                .collect();
+            let s = chart.draw_series(points.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
+            if i == 0 {
+                s.label("measured").legend(|(x, y)| Circle::new((x + 10, y), 3, BLACK.filled()));
+            }
+        }
+        if !simulated.is_empty() || !measured.is_empty() {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .label_font((FONT, 14))
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()?;
+        }
+        Ok(())
+    })
+}
+
+/// Calibration objective against evaluation index (1-based); log scale when all are positive.
+pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
+    let points: Vec<(f64, f64)> = values
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.is_finite())
+        .map(|(i, &v)| (i as f64 + 1.0, v))
+        .collect();
+    let n = values.len().max(1) as f64;
+    let log = !points.is_empty() && points.iter().all(|p| p.1 > 0.0);
+    render(path, (800, 500), |root| {
+        macro_rules! finish {
+            ($x:expr, $y:expr) => {{
+                let mut chart = ChartBuilder::on(root)
+                    .caption("Calibration objective", (FONT, 22))
+                    .margin(15)
+                    .x_label_area_size(45)
+                    .y_label_area_size(75)
+                    .build_cartesian_2d($x, $y)?;
+                chart
+                    .configure_mesh()
+                    .x_desc("evaluation")
+                    .y_desc(if log { "objective (log scale) [-]" } else { "objective [-]" })
+                    .label_style((FONT, 15))
+                    .axis_desc_style((FONT, 17))
+                    .draw()?;
+                let c = colour(0);
+                chart.draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))?;
+                chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, c.filled())))?;
+                // Running best, the usual convergence view.
+                let mut best = f64::INFINITY;
+                let running: Vec<(f64, f64)> = points
+                    .iter()
+                    .map(|&(i, v)| {
+                        best = best.min(v);
+                        (i, best)
+                    })
+                    .collect();
+                let b = colour(1);
+                chart
+                    .draw_series(LineSeries::new(running, b.stroke_width(2)))?
+                    .label("best so far")
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], b.stroke_width(2)));
+                chart
+                    .configure_series_labels()
+                    .position(SeriesLabelPosition::UpperRight)
+                    .label_font((FONT, 15))
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .draw()?;
+            }};
+        }
+        let xr = 0.5..n + 0.5;
+        if log {
+            let lo = points.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+            let hi = points.iter().map(|p| p.1).fold(0.0, f64::max);
+            let (lo, hi) = if hi > lo * 1.0001 { (lo / 1.2, hi * 1.2) } else { (lo / 2.0, hi * 2.0) };
+            finish!(xr, (lo..hi).log_scale());
+        } else {
+            let (lo, hi) = span(points.iter().map(|p| p.1), (0.0, 1.0));
+            finish!(xr, lo..hi);
+        }
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(path: &Path, labels: &[&str]) {
+        let svg = std::fs::read_to_string(path).unwrap();
+        assert!(svg.starts_with("<svg") && svg.len() > 1000, "{}", path.display());
+        for l in labels {
+            assert!(svg.contains(l), "{}: no `{l}`", path.display());
+        }
+    }
+
+    fn profile_rows() -> Vec<ProfileRow> {
+        let mut rows = Vec::new();
+        for (i, t) in [0.1, 0.2, 0.30000000000000004].into_iter().enumerate() {
+            for x in [0.08, 0.16, 0.24] {
+                for k in 1..8 {
+                    let y = k as f64 * 0.016;
+                    let u = (1.0 + i as f64) * (0.3 + 8.0 * y) * (1.0 - x);
+                    rows.push(ProfileRow { t, x, y, u_x: u, u_y: 0.0, area: 1e-4 });
+                }
+            }
+        }
+        rows
+    }
+
+    /// Example data for every plot, written into `dir`; returns the paths.
+    pub(crate) fn render_examples(dir: &Path) -> Vec<std::path::PathBuf> {
+        let sim: Vec<(f64, f64)> = (0..=100).map(|k| {
+            let t = k as f64 * 0.005;
+            (t, 1.0 / (1.0 + 8.0 * t * t))
+        }).collect();
+        let meas: Vec<(f64, f64)> = (0..=10).map(|k| {
+            let t = k as f64 * 0.05;
+            (t, 1.0 / (1.0 + 7.0 * t * t))
+        }).collect();
+        let band: Vec<(f64, f64, f64)> = meas.iter().map(|&(t, a)| (t, a - 0.04, a + 0.04)).collect();
+        let p_area = dir.join("area.svg");
+        plot_area(&p_area, &sim, Some(&meas), Some(&band), "Projected area in the reservoir").unwrap();
+
+        let rows = profile_rows();
+        let measured: Vec<MeasuredPoint> = rows
+            .iter()
+            .step_by(2)
+            .map(|r| MeasuredPoint { t: r.t, x: r.x, y: r.y + 0.004, u: r.u_x * 1.1 })
+            .collect();
+        let p_prof = dir.join("profiles.svg");
+        plot_profiles(&p_prof, &rows, Some(&measured), "Velocity depth profiles").unwrap();
+
+        let tracks: Vec<TracerTrack> = (0..3)
+            .map(|i| {
+                let x0 = 0.05 + 0.1 * i as f64;
+                TracerTrack {
+                    tracer: i,
+                    sphere_id: 100 + i,
+                    path: (0..=90).map(|k| {
+                        let t = k as f64 * 0.005;
+                        (t, [x0 + 1.2 * t * t, (0.15 - 0.02 * i as f64 - 0.25 * t * t).max(0.008)])
+                    }).collect(),
+                    errors: vec![],
+                    skipped: 0,
+                }
+            })
+            .collect();
+        let tracers: Vec<Tracer> = tracks
+            .iter()
+            .map(|t| Tracer {
+                id: t.tracer,
+                start: [t.path[0].1[0] + 0.003, t.path[0].1[1]],
+                path: t.path.iter().step_by(15).skip(1).map(|p| (p.0, [p.1[0] * 1.03, p.1[1]])).collect(),
+            })
+            .collect();
+        let p_traj = dir.join("trajectories.svg");
+        plot_trajectories(&p_traj, &tracks, Some(&tracers), "Tracer trajectories").unwrap();
+
+        let values: Vec<f64> = (0..40).map(|k| 0.5 * (-0.1 * k as f64).exp() * (1.3 + (k as f64).sin())).collect();
+        let p_obj = dir.join("objective.svg");
+        plot_objective(&p_obj, &values).unwrap();
+        vec![p_area, p_prof, p_traj, p_obj]
+    }
+
+    #[test]
+    fn every_plot_renders_with_axis_labels() {
+        let dir = tempfile::tempdir().unwrap();
+        let paths = render_examples(dir.path());
+        check(&paths[0], &["time t [s]", "A/A0 [-]", "simulated", "measured"]);
+        check(&paths[1], &["u [m/s]", "depth y [m]", "x = 0.08 m", "t = 0.3 s"]);
+        check(&paths[2], &["downstream x [m]", "height y [m]", "tracer 0"]);
+        check(&paths[3], &["evaluation", "objective (log scale)"]);
+        if let Ok(out) = std::env::var("FLUMECAL_PLOT_EXAMPLES") {
+            for p in &paths {
+                std::fs::copy(p, Path::new(&out).join(p.file_name().unwrap())).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn empty_and_odd_data_still_render() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.svg");
+        plot_area(&p, &[], None, None, "empty").unwrap();
+        plot_area(&p, &[(0.0, f64::NAN), (0.1, 0.5)], None, None, "nan").unwrap();
+        plot_profiles(&p, &[], None, "empty").unwrap();
+        plot_trajectories(&p, &[], None, "empty").unwrap();
+        plot_objective(&p, &[]).unwrap();
+        plot_objective(&p, &[1.0, -1.0, f64::NAN]).unwrap();
+        plot_objective(&p, &[2.0]).unwrap();
+        check(&p, &["objective"]);
+    }
+}
