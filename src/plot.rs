@@ -201,17 +201,20 @@ pub fn plot_profiles(
                     .map(|p| (p.u, p.y))
                     .collect();
                 if !points.is_empty() {
-                    let s = chart.draw_series(points.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
-                    if k == 0 {
-                        s.label(format!("t = {} s measured", round(t)))
-                            .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
-                    }
+                    chart.draw_series(points.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
                 }
+            }
+            if k == 0 && !measured.is_empty() {
+                // One legend entry for the measured points (coloured like their time's line).
+                chart
+                    .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+                    .label("measured")
+                    .legend(|(x, y)| Circle::new((x + 10, y), 3, BLACK.filled()));
             }
             if k == 0 && !ts.is_empty() {
                 chart
                     .configure_series_labels()
-                    .position(SeriesLabelPosition::UpperLeft)
+                    .position(SeriesLabelPosition::LowerRight)
                     .label_font((FONT, 13))
                     .background_style(WHITE.mix(0.85))
                     .border_style(BLACK)
@@ -313,12 +316,16 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
                 chart
                     .configure_mesh()
                     .x_desc("evaluation")
+                    .x_label_formatter(&|v| format!("{v:.0}"))
                     .y_desc(if log { "objective (log scale) [-]" } else { "objective [-]" })
                     .label_style((FONT, 15))
                     .axis_desc_style((FONT, 17))
                     .draw()?;
                 let c = colour(0);
-                chart.draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))?;
+                chart
+                    .draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))?
+                    .label("objective")
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
                 chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, c.filled())))?;
                 // Running best, the usual convergence view.
                 let mut best = f64::INFINITY;
@@ -443,7 +450,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let paths = render_examples(dir.path());
         check(&paths[0], &["time t [s]", "A/A0 [-]", "simulated", "measured"]);
-        check(&paths[1], &["u [m/s]", "depth y [m]", "x = 0.08 m", "t = 0.3 s"]);
+        check(&paths[1], &["u [m/s]", "depth y [m]", "x = 0.08 m", "t = 0.3 s", "measured"]);
         check(&paths[2], &["downstream x [m]", "height y [m]", "tracer 0"]);
         check(&paths[3], &["evaluation", "objective (log scale)"]);
         if let Ok(out) = std::env::var("FLUMECAL_PLOT_EXAMPLES") {
