@@ -210,8 +210,7 @@ pub fn hertz_contact_time(
     impact_speed: f64,
 ) -> f64 {
     HERTZ_TIME_PREFACTOR
-        * (effective_mass.powi(2)
-            / (effective_radius * effective_modulus.powi(2) * impact_speed))
+        * (effective_mass.powi(2) / (effective_radius * effective_modulus.powi(2) * impact_speed))
             .powf(0.2)
 }
 
@@ -447,7 +446,11 @@ mod tests {
             0.008,
             &input,
         );
-        assert!((p.contact_time / 5.05e-5 - 1.0).abs() < 2e-3, "{}", p.contact_time);
+        assert!(
+            (p.contact_time / 5.05e-5 - 1.0).abs() < 2e-3,
+            "{}",
+            p.contact_time
+        );
         assert!((p.normal_stiffness / 1.05515e7 - 1.0).abs() < 2e-3);
     }
 

@@ -89,10 +89,15 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
             file,
             0,
             "header",
-            format!("file is empty; expected a header line `{}`", required.join(",")),
+            format!(
+                "file is empty; expected a header line `{}`",
+                required.join(",")
+            ),
         )
     })?;
-    let columns: Vec<String> = split_csv_line(header).map(|s| s.trim().to_string()).collect();
+    let columns: Vec<String> = split_csv_line(header)
+        .map(|s| s.trim().to_string())
+        .collect();
     if columns.len() == 1 && required.len() > 1 {
         let hint = if header.contains(';') {
             " (found `;`: the delimiter must be a comma)"
@@ -118,12 +123,24 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
             return Err(Error::input(
                 file,
                 header_line,
-                if c.is_empty() { format!("column {}", k + 1) } else { c.clone() },
-                format!("unknown column; allowed columns are `{}`", allowed.join(",")),
+                if c.is_empty() {
+                    format!("column {}", k + 1)
+                } else {
+                    c.clone()
+                },
+                format!(
+                    "unknown column; allowed columns are `{}`",
+                    allowed.join(",")
+                ),
             ));
         }
         if columns[..k].contains(c) {
-            return Err(Error::input(file, header_line, c.clone(), "column appears twice"));
+            return Err(Error::input(
+                file,
+                header_line,
+                c.clone(),
+                "column appears twice",
+            ));
         }
     }
     for r in required {
@@ -132,7 +149,10 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
                 file,
                 header_line,
                 *r,
-                format!("missing column; the header must name `{}`", required.join(",")),
+                format!(
+                    "missing column; the header must name `{}`",
+                    required.join(",")
+                ),
             ));
         }
     }
@@ -154,7 +174,12 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
         let mut values = Vec::with_capacity(fields.len());
         for (f, c) in fields.iter().zip(&columns) {
             let v: f64 = f.trim().parse().map_err(|_| {
-                Error::input(file, line, c.clone(), format!("`{}` is not a number", f.trim()))
+                Error::input(
+                    file,
+                    line,
+                    c.clone(),
+                    format!("`{}` is not a number", f.trim()),
+                )
             })?;
             if !v.is_finite() {
                 return Err(Error::input(
@@ -256,7 +281,9 @@ mod tests {
 
     #[test]
     fn errors_name_line_and_column() {
-        let e = parse("t,area_ratio\n0,1\n0.1,abc\n").unwrap_err().to_string();
+        let e = parse("t,area_ratio\n0,1\n0.1,abc\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("t.csv:3") && e.contains("area_ratio"), "{e}");
         let e = parse("t;area_ratio\n0;1\n").unwrap_err().to_string();
         assert!(e.contains("delimiter"), "{e}");
@@ -284,6 +311,9 @@ mod tests {
     fn second_lock_is_refused() {
         let dir = tempfile::tempdir().unwrap();
         let _a = DirLock::acquire(dir.path()).unwrap();
-        assert!(matches!(DirLock::acquire(dir.path()), Err(Error::Locked { .. })));
+        assert!(matches!(
+            DirLock::acquire(dir.path()),
+            Err(Error::Locked { .. })
+        ));
     }
 }

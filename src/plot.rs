@@ -43,7 +43,12 @@ fn render(path: &Path, size: (u32, u32), draw: impl FnOnce(&Area) -> DrawResult)
             .map_err(|e| e.into())
             .and_then(|_| draw(&root))
             .and_then(|_| root.present().map_err(|e| e.into()));
-        drawn.map_err(|e| Error::io(path, std::io::Error::other(format!("drawing the plot: {e}"))))?;
+        drawn.map_err(|e| {
+            Error::io(
+                path,
+                std::io::Error::other(format!("drawing the plot: {e}")),
+            )
+        })?;
     }
     io::write_atomic(path, svg.as_bytes())
 }
@@ -54,7 +59,9 @@ fn span(values: impl IntoIterator<Item = f64>, fallback: (f64, f64)) -> (f64, f6
     let (lo, hi) = values
         .into_iter()
         .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
     if lo > hi {
         return fallback;
     }
@@ -76,9 +83,17 @@ pub fn plot_area(
 ) -> Result<()> {
     let measured = measured.unwrap_or(&[]);
     let band = band.unwrap_or(&[]);
-    let ts = simulated.iter().map(|p| p.0).chain(measured.iter().map(|p| p.0)).chain(band.iter().map(|b| b.0));
+    let ts = simulated
+        .iter()
+        .map(|p| p.0)
+        .chain(measured.iter().map(|p| p.0))
+        .chain(band.iter().map(|b| b.0));
     let (_, t1) = span(ts, (0.0, 1.0));
-    let vs = simulated.iter().map(|p| p.1).chain(measured.iter().map(|p| p.1)).chain(band.iter().map(|b| b.2));
+    let vs = simulated
+        .iter()
+        .map(|p| p.1)
+        .chain(measured.iter().map(|p| p.1))
+        .chain(band.iter().map(|b| b.2));
     let (_, a1) = span(vs.chain([1.0]), (0.0, 1.0));
     render(path, (800, 500), |root| {
         let mut chart = ChartBuilder::on(root)
@@ -106,17 +121,29 @@ pub fn plot_area(
             chart
                 .draw_series(std::iter::once(Polygon::new(outline, shade.filled())))?
                 .label("experimental range")
-                .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled()));
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled())
+                });
         }
-        let sim: Vec<(f64, f64)> = simulated.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+        let sim: Vec<(f64, f64)> = simulated
+            .iter()
+            .copied()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .collect();
         if !sim.is_empty() {
             let c = colour(0);
             chart
                 .draw_series(LineSeries::new(sim, c.stroke_width(2)))?
                 .label("simulated")
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
         }
-        let meas: Vec<(f64, f64)> = measured.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+        let meas: Vec<(f64, f64)> = measured
+            .iter()
+            .copied()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .collect();
         if !meas.is_empty() {
             let c = colour(1);
             chart
@@ -156,17 +183,39 @@ pub fn plot_profiles(
     title: &str,
 ) -> Result<()> {
     let measured = measured.unwrap_or(&[]);
-    let xs = distinct(simulated.iter().map(|r| r.x).chain(measured.iter().map(|p| p.x)));
-    let ts = distinct(simulated.iter().map(|r| r.t).chain(measured.iter().map(|p| p.t)));
-    let us = simulated.iter().map(|r| r.u_x).chain(measured.iter().map(|p| p.u));
+    let xs = distinct(
+        simulated
+            .iter()
+            .map(|r| r.x)
+            .chain(measured.iter().map(|p| p.x)),
+    );
+    let ts = distinct(
+        simulated
+            .iter()
+            .map(|r| r.t)
+            .chain(measured.iter().map(|p| p.t)),
+    );
+    let us = simulated
+        .iter()
+        .map(|r| r.u_x)
+        .chain(measured.iter().map(|p| p.u));
     let (u0, u1) = span(us.chain([0.0]), (0.0, 1.0));
-    let (_, y1) = span(simulated.iter().map(|r| r.y).chain(measured.iter().map(|p| p.y)), (0.0, 0.1));
+    let (_, y1) = span(
+        simulated
+            .iter()
+            .map(|r| r.y)
+            .chain(measured.iter().map(|p| p.y)),
+        (0.0, 0.1),
+    );
     let panels = xs.len().max(1);
     render(path, (330 * panels as u32 + 40, 520), |root| {
         let root = root.titled(title, (FONT, 22))?;
         let areas = root.split_evenly((1, panels));
         for (k, area) in areas.iter().enumerate() {
-            let caption = xs.get(k).map(|x| format!("x = {} m", round(*x))).unwrap_or_default();
+            let caption = xs
+                .get(k)
+                .map(|x| format!("x = {} m", round(*x)))
+                .unwrap_or_default();
             let mut chart = ChartBuilder::on(area)
                 .caption(caption, (FONT, 17))
                 .margin(10)
@@ -174,7 +223,10 @@ pub fn plot_profiles(
                 .y_label_area_size(if k == 0 { 65 } else { 45 })
                 .build_cartesian_2d(u0..u1, 0.0..y1)?;
             let mut mesh = chart.configure_mesh();
-            mesh.x_desc("u [m/s]").label_style((FONT, 14)).axis_desc_style((FONT, 16)).x_labels(5);
+            mesh.x_desc("u [m/s]")
+                .label_style((FONT, 14))
+                .axis_desc_style((FONT, 16))
+                .x_labels(5);
             if k == 0 {
                 mesh.y_desc("depth y [m]");
             }
@@ -192,7 +244,9 @@ pub fn plot_profiles(
                     let s = chart.draw_series(LineSeries::new(line, c.stroke_width(2)))?;
                     if k == 0 {
                         s.label(format!("t = {} s", round(t)))
-                            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                            .legend(move |(x, y)| {
+                                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                            });
                     }
                 }
                 let points: Vec<(f64, f64)> = measured
@@ -242,11 +296,19 @@ pub fn plot_trajectories(
     let all_x = simulated
         .iter()
         .flat_map(|t| t.path.iter().map(|p| p.1[0]))
-        .chain(measured.iter().flat_map(|t| std::iter::once(t.start[0]).chain(t.path.iter().map(|p| p.1[0]))));
+        .chain(
+            measured
+                .iter()
+                .flat_map(|t| std::iter::once(t.start[0]).chain(t.path.iter().map(|p| p.1[0]))),
+        );
     let all_y = simulated
         .iter()
         .flat_map(|t| t.path.iter().map(|p| p.1[1]))
-        .chain(measured.iter().flat_map(|t| std::iter::once(t.start[1]).chain(t.path.iter().map(|p| p.1[1]))));
+        .chain(
+            measured
+                .iter()
+                .flat_map(|t| std::iter::once(t.start[1]).chain(t.path.iter().map(|p| p.1[1]))),
+        );
     let (x0, x1) = span(all_x, (0.0, 1.0));
     let (_, y1) = span(all_y.chain([0.0]), (0.0, 0.2));
     render(path, (900, 500), |root| {
@@ -269,16 +331,23 @@ pub fn plot_trajectories(
             chart
                 .draw_series(LineSeries::new(line, c.stroke_width(2)))?
                 .label(format!("tracer {} (sphere {})", tr.tracer, tr.sphere_id))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
         }
         for (i, tr) in measured.iter().enumerate() {
-            let c = simulated.iter().position(|s| s.tracer == tr.id).map(colour).unwrap_or(colour(i));
+            let c = simulated
+                .iter()
+                .position(|s| s.tracer == tr.id)
+                .map(colour)
+                .unwrap_or(colour(i));
             let points: Vec<(f64, f64)> = std::iter::once((tr.start[0], tr.start[1]))
                 .chain(tr.path.iter().map(|p| (p.1[0], p.1[1])))
                 .collect();
             let s = chart.draw_series(points.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
             if i == 0 {
-                s.label("measured").legend(|(x, y)| Circle::new((x + 10, y), 3, BLACK.filled()));
+                s.label("measured")
+                    .legend(|(x, y)| Circle::new((x + 10, y), 3, BLACK.filled()));
             }
         }
         if !simulated.is_empty() || !measured.is_empty() {
@@ -317,7 +386,11 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
                     .configure_mesh()
                     .x_desc("evaluation")
                     .x_label_formatter(&|v| format!("{v:.0}"))
-                    .y_desc(if log { "objective (log scale) [-]" } else { "objective [-]" })
+                    .y_desc(if log {
+                        "objective (log scale) [-]"
+                    } else {
+                        "objective [-]"
+                    })
                     .label_style((FONT, 15))
                     .axis_desc_style((FONT, 17))
                     .draw()?;
@@ -325,7 +398,9 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
                 chart
                     .draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))?
                     .label("objective")
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    });
                 chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, c.filled())))?;
                 // Running best, the usual convergence view.
                 let mut best = f64::INFINITY;
@@ -340,7 +415,9 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
                 chart
                     .draw_series(LineSeries::new(running, b.stroke_width(2)))?
                     .label("best so far")
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], b.stroke_width(2)));
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], b.stroke_width(2))
+                    });
                 chart
                     .configure_series_labels()
                     .position(SeriesLabelPosition::UpperRight)
@@ -354,7 +431,11 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
         if log {
             let lo = points.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
             let hi = points.iter().map(|p| p.1).fold(0.0, f64::max);
-            let (lo, hi) = if hi > lo * 1.0001 { (lo / 1.2, hi * 1.2) } else { (lo / 2.0, hi * 2.0) };
+            let (lo, hi) = if hi > lo * 1.0001 {
+                (lo / 1.2, hi * 1.2)
+            } else {
+                (lo / 2.0, hi * 2.0)
+            };
             finish!(xr, (lo..hi).log_scale());
         } else {
             let (lo, hi) = span(points.iter().map(|p| p.1), (0.0, 1.0));
@@ -370,7 +451,11 @@ mod tests {
 
     fn check(path: &Path, labels: &[&str]) {
         let svg = std::fs::read_to_string(path).unwrap();
-        assert!(svg.starts_with("<svg") && svg.len() > 1000, "{}", path.display());
+        assert!(
+            svg.starts_with("<svg") && svg.len() > 1000,
+            "{}",
+            path.display()
+        );
         for l in labels {
             assert!(svg.contains(l), "{}: no `{l}`", path.display());
         }
@@ -383,7 +468,14 @@ mod tests {
                 for k in 1..8 {
                     let y = k as f64 * 0.016;
                     let u = (1.0 + i as f64) * (0.3 + 8.0 * y) * (1.0 - x);
-                    rows.push(ProfileRow { t, x, y, u_x: u, u_y: 0.0, area: 1e-4 });
+                    rows.push(ProfileRow {
+                        t,
+                        x,
+                        y,
+                        u_x: u,
+                        u_y: 0.0,
+                        area: 1e-4,
+                    });
                 }
             }
         }
@@ -392,23 +484,40 @@ mod tests {
 
     /// Example data for every plot, written into `dir`; returns the paths.
     pub(crate) fn render_examples(dir: &Path) -> Vec<std::path::PathBuf> {
-        let sim: Vec<(f64, f64)> = (0..=100).map(|k| {
-            let t = k as f64 * 0.005;
-            (t, 1.0 / (1.0 + 8.0 * t * t))
-        }).collect();
-        let meas: Vec<(f64, f64)> = (0..=10).map(|k| {
-            let t = k as f64 * 0.05;
-            (t, 1.0 / (1.0 + 7.0 * t * t))
-        }).collect();
-        let band: Vec<(f64, f64, f64)> = meas.iter().map(|&(t, a)| (t, a - 0.04, a + 0.04)).collect();
+        let sim: Vec<(f64, f64)> = (0..=100)
+            .map(|k| {
+                let t = k as f64 * 0.005;
+                (t, 1.0 / (1.0 + 8.0 * t * t))
+            })
+            .collect();
+        let meas: Vec<(f64, f64)> = (0..=10)
+            .map(|k| {
+                let t = k as f64 * 0.05;
+                (t, 1.0 / (1.0 + 7.0 * t * t))
+            })
+            .collect();
+        let band: Vec<(f64, f64, f64)> =
+            meas.iter().map(|&(t, a)| (t, a - 0.04, a + 0.04)).collect();
         let p_area = dir.join("area.svg");
-        plot_area(&p_area, &sim, Some(&meas), Some(&band), "Projected area in the reservoir").unwrap();
+        plot_area(
+            &p_area,
+            &sim,
+            Some(&meas),
+            Some(&band),
+            "Projected area in the reservoir",
+        )
+        .unwrap();
 
         let rows = profile_rows();
         let measured: Vec<MeasuredPoint> = rows
             .iter()
             .step_by(2)
-            .map(|r| MeasuredPoint { t: r.t, x: r.x, y: r.y + 0.004, u: r.u_x * 1.1 })
+            .map(|r| MeasuredPoint {
+                t: r.t,
+                x: r.x,
+                y: r.y + 0.004,
+                u: r.u_x * 1.1,
+            })
             .collect();
         let p_prof = dir.join("profiles.svg");
         plot_profiles(&p_prof, &rows, Some(&measured), "Velocity depth profiles").unwrap();
@@ -419,10 +528,18 @@ mod tests {
                 TracerTrack {
                     tracer: i,
                     sphere_id: 100 + i,
-                    path: (0..=90).map(|k| {
-                        let t = k as f64 * 0.005;
-                        (t, [x0 + 1.2 * t * t, (0.15 - 0.02 * i as f64 - 0.25 * t * t).max(0.008)])
-                    }).collect(),
+                    path: (0..=90)
+                        .map(|k| {
+                            let t = k as f64 * 0.005;
+                            (
+                                t,
+                                [
+                                    x0 + 1.2 * t * t,
+                                    (0.15 - 0.02 * i as f64 - 0.25 * t * t).max(0.008),
+                                ],
+                            )
+                        })
+                        .collect(),
                     errors: vec![],
                     skipped: 0,
                 }
@@ -433,13 +550,21 @@ mod tests {
             .map(|t| Tracer {
                 id: t.tracer,
                 start: [t.path[0].1[0] + 0.003, t.path[0].1[1]],
-                path: t.path.iter().step_by(15).skip(1).map(|p| (p.0, [p.1[0] * 1.03, p.1[1]])).collect(),
+                path: t
+                    .path
+                    .iter()
+                    .step_by(15)
+                    .skip(1)
+                    .map(|p| (p.0, [p.1[0] * 1.03, p.1[1]]))
+                    .collect(),
             })
             .collect();
         let p_traj = dir.join("trajectories.svg");
         plot_trajectories(&p_traj, &tracks, Some(&tracers), "Tracer trajectories").unwrap();
 
-        let values: Vec<f64> = (0..40).map(|k| 0.5 * (-0.1 * k as f64).exp() * (1.3 + (k as f64).sin())).collect();
+        let values: Vec<f64> = (0..40)
+            .map(|k| 0.5 * (-0.1 * k as f64).exp() * (1.3 + (k as f64).sin()))
+            .collect();
         let p_obj = dir.join("objective.svg");
         plot_objective(&p_obj, &values).unwrap();
         vec![p_area, p_prof, p_traj, p_obj]
@@ -449,8 +574,20 @@ mod tests {
     fn every_plot_renders_with_axis_labels() {
         let dir = tempfile::tempdir().unwrap();
         let paths = render_examples(dir.path());
-        check(&paths[0], &["time t [s]", "A/A0 [-]", "simulated", "measured"]);
-        check(&paths[1], &["u [m/s]", "depth y [m]", "x = 0.08 m", "t = 0.3 s", "measured"]);
+        check(
+            &paths[0],
+            &["time t [s]", "A/A0 [-]", "simulated", "measured"],
+        );
+        check(
+            &paths[1],
+            &[
+                "u [m/s]",
+                "depth y [m]",
+                "x = 0.08 m",
+                "t = 0.3 s",
+                "measured",
+            ],
+        );
         check(&paths[2], &["downstream x [m]", "height y [m]", "tracer 0"]);
         check(&paths[3], &["evaluation", "objective (log scale)"]);
         if let Ok(out) = std::env::var("FLUMECAL_PLOT_EXAMPLES") {

@@ -41,7 +41,7 @@ impl Default for AreaSettings {
 /// resolution that is not positive and finite falls back to [`DEFAULT_RESOLUTION`].
 pub fn projected_area(centres: &[[f64; 3]], diameters: &[f64], settings: &AreaSettings) -> f64 {
     let (x0, x1) = (settings.x_min, settings.x_max);
-    if !(x0 < x1) || x0.is_nan() || x1.is_nan() {
+    if x0.is_nan() || x1.is_nan() || x0 >= x1 {
         return 0.0;
     }
     let h = if settings.resolution > 0.0 && settings.resolution.is_finite() {
@@ -69,13 +69,19 @@ pub fn projected_area(centres: &[[f64; 3]], diameters: &[f64], settings: &AreaSe
     let mut active: Vec<Chord> = Vec::with_capacity(256);
     let mut next = 0; // first disc not yet activated
     let mut covered = 0.0; // sum of covered chord lengths over strips (m)
-    // First strip whose mid-height can meet the lowest disc.
+                           // First strip whose mid-height can meet the lowest disc.
     let mut k = strip_index(discs[0].1 - discs[0].2, h);
     loop {
         let ym = (k as f64 + 0.5) * h;
         while next < discs.len() && discs[next].1 - discs[next].2 <= ym {
             let (cx, cy, r) = discs[next];
-            active.push(Chord { cx, cy, r, a: cx, b: cx });
+            active.push(Chord {
+                cx,
+                cy,
+                r,
+                a: cx,
+                b: cx,
+            });
             next += 1;
         }
         active.retain(|c| c.cy + c.r > ym);
@@ -184,7 +190,11 @@ mod tests {
         let exact = 2.0 * PI * r * r - lens;
         // Discs overlapping diagonally, one of them at another z (ignored).
         let s = d / 2f64.sqrt();
-        let a = projected_area(&[[0.1, 0.05, 0.0], [0.1 + s, 0.05 + s, 0.03]], &[2.0 * r; 2], &fine(1e-5));
+        let a = projected_area(
+            &[[0.1, 0.05, 0.0], [0.1 + s, 0.05 + s, 0.03]],
+            &[2.0 * r; 2],
+            &fine(1e-5),
+        );
         assert!((a - exact).abs() < 1e-4 * exact, "{a} vs {exact}");
     }
 
@@ -209,7 +219,11 @@ mod tests {
         assert_eq!(projected_area(&[[f64::NAN, 0.05, 0.0]], &[0.016], &s), 0.0);
         assert_eq!(projected_area(&[[0.1, 0.05, 0.0]], &[-0.016], &s), 0.0);
         assert_eq!(projected_area(&[], &[], &s), 0.0);
-        let bad = AreaSettings { x_min: 1.0, x_max: 0.0, ..s };
+        let bad = AreaSettings {
+            x_min: 1.0,
+            x_max: 0.0,
+            ..s
+        };
         assert_eq!(projected_area(&[[0.1, 0.05, 0.0]], &[0.016], &bad), 0.0);
     }
 
@@ -217,7 +231,11 @@ mod tests {
     fn gaps_between_discs_are_skipped_correctly() {
         // Two discs far apart in y: the empty gap between them is jumped over.
         let r = 0.008;
-        let a = projected_area(&[[0.1, 0.02, 0.0], [0.2, 0.5, 0.0]], &[2.0 * r; 2], &fine(1e-5));
+        let a = projected_area(
+            &[[0.1, 0.02, 0.0], [0.2, 0.5, 0.0]],
+            &[2.0 * r; 2],
+            &fine(1e-5),
+        );
         let exact = 2.0 * PI * r * r;
         assert!((a - exact).abs() < 1e-4 * exact, "{a} vs {exact}");
     }
@@ -289,7 +307,12 @@ mod tests {
             a += projected_area(&c, &d, &s);
         }
         let per_call = start.elapsed().as_secs_f64() / n as f64;
-        eprintln!("{} discs: {:.3} ms per call (A = {:.4e} m^2)", c.len(), per_call * 1e3, a / n as f64);
+        eprintln!(
+            "{} discs: {:.3} ms per call (A = {:.4e} m^2)",
+            c.len(),
+            per_call * 1e3,
+            a / n as f64
+        );
         // Generous bound (a few ms expected in an optimised build; debug builds are slower).
         assert!(per_call < 0.5, "{per_call} s per call");
     }

@@ -29,7 +29,7 @@ pub struct Frame {
 /// File name of the frame at `time` (s), or an error if the time is negative or not finite.
 pub fn frame_file_name(time: f64) -> Result<String> {
     let us = (time * 1e6).round();
-    if !(us >= 0.0 && us < 1e10) {
+    if !(0.0..1e10).contains(&us) {
         return Err(Error::config(
             "time",
             format!("frame time {time} s must be finite, >= 0 and below 10^4 s"),
@@ -72,7 +72,10 @@ pub fn write_frame(dir: &Path, frame: &Frame) -> Result<PathBuf> {
 
 /// Reads a frame file: the time from its name, ids non-negative integers (each once), d > 0.
 pub fn read_frame(path: &Path) -> Result<Frame> {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let time = parse_frame_file_name(&name).ok_or_else(|| {
         Error::input(
             path,
@@ -82,7 +85,10 @@ pub fn read_frame(path: &Path) -> Result<Frame> {
         )
     })?;
     let table = io::read_table(path, &FRAME_COLUMNS, &[])?;
-    let col: Vec<usize> = FRAME_COLUMNS.iter().map(|c| table.column(c).expect("required")).collect();
+    let col: Vec<usize> = FRAME_COLUMNS
+        .iter()
+        .map(|c| table.column(c).expect("required"))
+        .collect();
     let mut frame = Frame {
         time,
         ..Frame::default()
@@ -91,14 +97,22 @@ pub fn read_frame(path: &Path) -> Result<Frame> {
     for (line, v) in &table.rows {
         let id = v[col[0]];
         if !(id >= 0.0 && id <= u32::MAX as f64 && id.fract() == 0.0) {
-            return Err(table.error(*line, "id", format!("`{id}` is not a non-negative integer id")));
+            return Err(table.error(
+                *line,
+                "id",
+                format!("`{id}` is not a non-negative integer id"),
+            ));
         }
         let id = id as u32;
         if let Some(first) = seen.insert(id, *line) {
-            return Err(table.error(*line, "id", format!("id {id} appears twice (first on line {first})")));
+            return Err(table.error(
+                *line,
+                "id",
+                format!("id {id} appears twice (first on line {first})"),
+            ));
         }
         let d = v[col[4]];
-        if !(d > 0.0) {
+        if d <= 0.0 {
             return Err(table.error(*line, "d", format!("diameter {d} m must be > 0")));
         }
         frame.ids.push(id);
@@ -131,7 +145,12 @@ pub fn frame_at(dir: &Path, t: f64, tolerance: f64) -> Result<Frame> {
         .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()));
     match found {
         Some((ft, path)) if (ft - t).abs() <= tolerance => read_frame(path),
-        _ => Err(Error::input(dir, 0, "frames", missing_message(&frames, t, tolerance))),
+        _ => Err(Error::input(
+            dir,
+            0,
+            "frames",
+            missing_message(&frames, t, tolerance),
+        )),
     }
 }
 
@@ -149,7 +168,11 @@ fn missing_message(frames: &[(f64, PathBuf)], t: f64, tolerance: f64) -> String 
     }
     let below = frames.iter().rev().find(|f| f.0 <= t).map(|f| f.0);
     let above = frames.iter().find(|f| f.0 >= t).map(|f| f.0);
-    let near: Vec<String> = [below, above].iter().flatten().map(|v| format!("{} s", show(*v))).collect();
+    let near: Vec<String> = [below, above]
+        .iter()
+        .flatten()
+        .map(|v| format!("{} s", show(*v)))
+        .collect();
     format!(
         "no frame within {tolerance} s of t = {} s; nearest available: {} (frames span {} s to {} s); save frames more often or choose other times",
         show(t),
@@ -159,19 +182,30 @@ fn missing_message(frames: &[(f64, PathBuf)], t: f64, tolerance: f64) -> String 
     )
 }
 
+/// One PTV result: sphere id, centre at the mid-time (m), velocity (m/s).
+pub type PtvRow = (u32, [f64; 3], [f64; 3]);
+
 /// PTV over a pair of frames, matched by id: for every id in both, (id, centre at the
 /// mid-time (m), velocity (m/s)), in the order of `before`.
 ///
 /// Errors when `after` is not later than `before`.
-pub fn ptv_frame_velocities(before: &Frame, after: &Frame) -> Result<Vec<(u32, [f64; 3], [f64; 3])>> {
+pub fn ptv_frame_velocities(before: &Frame, after: &Frame) -> Result<Vec<PtvRow>> {
     let dt = after.time - before.time;
-    if !(dt > 0.0) {
+    if dt.is_nan() || dt <= 0.0 {
         return Err(Error::config(
             "delta_t",
-            format!("PTV needs a later second frame; got t = {} s then {} s", before.time, after.time),
+            format!(
+                "PTV needs a later second frame; got t = {} s then {} s",
+                before.time, after.time
+            ),
         ));
     }
-    let index: HashMap<u32, usize> = after.ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+    let index: HashMap<u32, usize> = after
+        .ids
+        .iter()
+        .enumerate()
+        .map(|(i, &id)| (id, i))
+        .collect();
     Ok(before
         .ids
         .iter()
@@ -179,7 +213,11 @@ pub fn ptv_frame_velocities(before: &Frame, after: &Frame) -> Result<Vec<(u32, [
         .filter_map(|(id, &b)| {
             let &j = index.get(id)?;
             let a = *after.centres.get(j)?;
-            let mid = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2])];
+            let mid = [
+                0.5 * (a[0] + b[0]),
+                0.5 * (a[1] + b[1]),
+                0.5 * (a[2] + b[2]),
+            ];
             Some((*id, mid, ptv_velocity(b, a, dt)))
         })
         .collect())
@@ -205,7 +243,10 @@ mod tests {
         assert!(frame_file_name(-1.0).is_err() && frame_file_name(f64::NAN).is_err());
         assert_eq!(parse_frame_file_name("frame_t0000100000us.csv"), Some(0.1));
         assert_eq!(parse_frame_file_name("frame_t00001x0000us.csv"), None);
-        assert_eq!(parse_frame_file_name(".frame_t0000100000us.csv.12.tmp"), None);
+        assert_eq!(
+            parse_frame_file_name(".frame_t0000100000us.csv.12.tmp"),
+            None
+        );
     }
 
     #[test]
@@ -247,7 +288,10 @@ mod tests {
         }
         let q = dir.path().join("snapshot.csv");
         std::fs::write(&q, "id,x,y,z,d\n").unwrap();
-        assert!(read_frame(&q).unwrap_err().to_string().contains("file name"));
+        assert!(read_frame(&q)
+            .unwrap_err()
+            .to_string()
+            .contains("file name"));
     }
 
     #[test]
@@ -262,7 +306,11 @@ mod tests {
         assert_eq!(v.len(), 2);
         assert_eq!(v[0].0, 3);
         assert!((v[0].1[0] - 0.1005).abs() < 1e-12);
-        assert!((v[0].2[0] - 0.5).abs() < 1e-9 && (v[0].2[1] - 0.5).abs() < 1e-9, "{:?}", v[0]);
+        assert!(
+            (v[0].2[0] - 0.5).abs() < 1e-9 && (v[0].2[1] - 0.5).abs() < 1e-9,
+            "{:?}",
+            v[0]
+        );
         assert_eq!(v[1].0, 7);
         assert!((v[1].2[0] - 1.0).abs() < 1e-9);
         assert!(ptv_frame_velocities(&b, &a).is_err());

@@ -14,7 +14,7 @@ use std::f64::consts::PI;
 /// not positive, or any NaN argument gives 0.
 #[allow(clippy::too_many_arguments)]
 pub fn disc_rectangle_overlap(cx: f64, cy: f64, r: f64, x0: f64, x1: f64, y0: f64, y1: f64) -> f64 {
-    if [cx, cy, r, x0, x1, y0, y1].iter().any(|v| v.is_nan()) || !(r > 0.0) || !r.is_finite() {
+    if [cx, cy, r, x0, x1, y0, y1].iter().any(|v| v.is_nan()) || r <= 0.0 || !r.is_finite() {
         return 0.0;
     }
     if !cx.is_finite() || !cy.is_finite() || x1 <= x0 || y1 <= y0 {
@@ -30,7 +30,8 @@ pub fn disc_rectangle_overlap(cx: f64, cy: f64, r: f64, x0: f64, x1: f64, y0: f6
     if a0 <= -r && a1 >= r && b0 <= -r && b1 >= r {
         return PI * r * r;
     }
-    let area = quadrant(a0, b0, r) - quadrant(a1, b0, r) - quadrant(a0, b1, r) + quadrant(a1, b1, r);
+    let area =
+        quadrant(a0, b0, r) - quadrant(a1, b0, r) - quadrant(a0, b1, r) + quadrant(a1, b1, r);
     area.clamp(0.0, PI * r * r)
 }
 
@@ -121,11 +122,31 @@ mod tests {
 
     #[test]
     fn outside_empty_and_bad_input_give_zero() {
-        assert_eq!(disc_rectangle_overlap(5.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0), 0.0);
-        assert_eq!(disc_rectangle_overlap(0.5, 0.5, 1.0, 1.0, 0.0, 0.0, 1.0), 0.0);
-        assert_eq!(disc_rectangle_overlap(0.5, 0.5, -1.0, 0.0, 1.0, 0.0, 1.0), 0.0);
-        assert_eq!(disc_rectangle_overlap(f64::NAN, 0.5, 1.0, 0.0, 1.0, 0.0, 1.0), 0.0);
-        let half = disc_rectangle_overlap(0.0, 0.0, 1.0, 0.0, f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY);
+        assert_eq!(
+            disc_rectangle_overlap(5.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0),
+            0.0
+        );
+        assert_eq!(
+            disc_rectangle_overlap(0.5, 0.5, 1.0, 1.0, 0.0, 0.0, 1.0),
+            0.0
+        );
+        assert_eq!(
+            disc_rectangle_overlap(0.5, 0.5, -1.0, 0.0, 1.0, 0.0, 1.0),
+            0.0
+        );
+        assert_eq!(
+            disc_rectangle_overlap(f64::NAN, 0.5, 1.0, 0.0, 1.0, 0.0, 1.0),
+            0.0
+        );
+        let half = disc_rectangle_overlap(
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+        );
         assert!(close(half, PI / 2.0, PI, TOL), "{half}");
     }
 

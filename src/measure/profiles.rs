@@ -58,10 +58,16 @@ impl ProfileSettings {
 
     fn check(&self) -> Result<()> {
         if !(self.delta_t > 0.0 && self.delta_t.is_finite()) {
-            return Err(Error::config("delta_t", format!("{} s must be > 0", self.delta_t)));
+            return Err(Error::config(
+                "delta_t",
+                format!("{} s must be > 0", self.delta_t),
+            ));
         }
         if !(self.diameter > 0.0 && self.diameter.is_finite()) {
-            return Err(Error::config("diameter", format!("{} m must be > 0", self.diameter)));
+            return Err(Error::config(
+                "diameter",
+                format!("{} m must be > 0", self.diameter),
+            ));
         }
         if let Some(x) = self.xs.iter().find(|x| !x.is_finite()) {
             return Err(Error::config("x", format!("{x} is not a finite position")));
@@ -115,14 +121,18 @@ pub fn profiles_from_frames(
     }
     let mut rows = Vec::new();
     for &x in xs {
-        rows.extend(depth_profile(&c, &r, &v, x, diameter).into_iter().map(|p| ProfileRow {
-            t,
-            x,
-            y: p.y,
-            u_x: p.u_x,
-            u_y: p.u_y,
-            area: p.area,
-        }));
+        rows.extend(
+            depth_profile(&c, &r, &v, x, diameter)
+                .into_iter()
+                .map(|p| ProfileRow {
+                    t,
+                    x,
+                    y: p.y,
+                    u_x: p.u_x,
+                    u_y: p.u_y,
+                    area: p.area,
+                }),
+        );
     }
     Ok(rows)
 }
@@ -167,9 +177,17 @@ pub const MEASURED_COLUMNS: [&str; 4] = ["t", "x", "y", "u"];
 /// Parses a measured-profiles CSV (`t,x,y,u`; s, m, m, m/s); rows are kept in file order.
 pub fn parse_measured_profiles(file: &Path, text: &str) -> Result<Vec<MeasuredPoint>> {
     let table = io::parse_table(file, text, &MEASURED_COLUMNS, &[])?;
-    let col: Vec<usize> = MEASURED_COLUMNS.iter().map(|c| table.column(c).expect("required")).collect();
+    let col: Vec<usize> = MEASURED_COLUMNS
+        .iter()
+        .map(|c| table.column(c).expect("required"))
+        .collect();
     if table.rows.is_empty() {
-        return Err(Error::input(file, 0, "rows", "no data rows after the header `t,x,y,u`"));
+        return Err(Error::input(
+            file,
+            0,
+            "rows",
+            "no data rows after the header `t,x,y,u`",
+        ));
     }
     let mut out = Vec::with_capacity(table.rows.len());
     for (line, v) in &table.rows {
@@ -214,7 +232,10 @@ fn same(a: f64, b: f64) -> bool {
 
 /// Compares each (t, x) profile of `measured` with the simulated u_x, linearly interpolated
 /// at the measured heights; profiles in order of first appearance in `measured`.
-pub fn compare_profiles(simulated: &[ProfileRow], measured: &[MeasuredPoint]) -> Vec<ProfileComparison> {
+pub fn compare_profiles(
+    simulated: &[ProfileRow],
+    measured: &[MeasuredPoint],
+) -> Vec<ProfileComparison> {
     let mut keys: Vec<(f64, f64)> = Vec::new();
     for p in measured {
         if !keys.iter().any(|&(t, x)| same(t, p.t) && same(x, p.x)) {
@@ -244,7 +265,11 @@ pub fn compare_profiles(simulated: &[ProfileRow], measured: &[MeasuredPoint]) ->
                 x,
                 n_points: n,
                 n_skipped: skipped,
-                rms: if n > 0 { (sum / n as f64).sqrt() } else { f64::NAN },
+                rms: if n > 0 {
+                    (sum / n as f64).sqrt()
+                } else {
+                    f64::NAN
+                },
             }
         })
         .collect()
@@ -275,7 +300,9 @@ pub fn write_profiles_csv(
     comparison: Option<&[ProfileComparison]>,
 ) -> Result<Vec<PathBuf>> {
     let path = dir.join("profiles.csv");
-    let rows = simulated.iter().map(|r| vec![r.t, r.x, r.y, r.u_x, r.u_y, r.area]);
+    let rows = simulated
+        .iter()
+        .map(|r| vec![r.t, r.x, r.y, r.u_x, r.u_y, r.area]);
     io::write_atomic(
         &path,
         io::format_csv(&["t", "x", "y", "u_sim", "v_sim", "area"], rows).as_bytes(),
@@ -342,12 +369,18 @@ mod tests {
         for r in &rows {
             // Interior boxes see symmetric rows: u_x = 10 y exactly (1e-9); the top box sees
             // only the layer below its centre.
-            let want = if r.y < 5.5 * 0.016 { 10.0 * r.y } else { 10.0 * 5.5 * 0.016 };
+            let want = if r.y < 5.5 * 0.016 {
+                10.0 * r.y
+            } else {
+                10.0 * 5.5 * 0.016
+            };
             assert!((r.u_x - want).abs() < 1e-9, "{r:?}");
             assert!(r.u_y.abs() < 1e-9 && r.area > 0.0);
         }
         // A time with no frames names the folder and nearby times.
-        let e = simulated_profiles(run.path(), &ProfileSettings::default()).unwrap_err().to_string();
+        let e = simulated_profiles(run.path(), &ProfileSettings::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("frames") && e.contains("0.299"), "{e}");
     }
 
@@ -355,10 +388,18 @@ mod tests {
     fn comparison_interpolates_and_counts_skipped_points() {
         let sim: Vec<ProfileRow> = [0.016, 0.032, 0.048]
             .iter()
-            .map(|&y| ProfileRow { t: 0.1, x: 0.08, y, u_x: 10.0 * y, u_y: 0.0, area: 1e-4 })
+            .map(|&y| ProfileRow {
+                t: 0.1,
+                x: 0.08,
+                y,
+                u_x: 10.0 * y,
+                u_y: 0.0,
+                area: 1e-4,
+            })
             .collect();
         // Out of order; one point above the simulated range; one profile not simulated.
-        let text = "t,x,y,u\n0.1,0.08,0.04,0.5\n0.2,0.08,0.02,1\n0.1,0.08,0.02,0.1\n0.1,0.08,0.06,1\n";
+        let text =
+            "t,x,y,u\n0.1,0.08,0.04,0.5\n0.2,0.08,0.02,1\n0.1,0.08,0.02,0.1\n0.1,0.08,0.06,1\n";
         let measured = parse_measured_profiles(Path::new("m.csv"), text).unwrap();
         assert_eq!(measured[0].y, 0.04, "file order is kept");
         let cmp = compare_profiles(&sim, &measured);
@@ -373,24 +414,38 @@ mod tests {
         let written = write_profiles_csv(dir.path(), &sim, Some(&cmp)).unwrap();
         assert_eq!(written.len(), 2);
         let text = std::fs::read_to_string(&written[1]).unwrap();
-        assert!(text.starts_with("t,x,n_points,n_skipped,rms_m_per_s\n0.1,0.08,2,1,"), "{text}");
+        assert!(
+            text.starts_with("t,x,n_points,n_skipped,rms_m_per_s\n0.1,0.08,2,1,"),
+            "{text}"
+        );
     }
 
     #[test]
     fn measured_file_errors_name_line_and_column() {
         let p = Path::new("m.csv");
-        let e = parse_measured_profiles(p, "t,x,y,u\n0.1,0.08,inf,1\n").unwrap_err().to_string();
+        let e = parse_measured_profiles(p, "t,x,y,u\n0.1,0.08,inf,1\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("m.csv:2") && e.contains("`y`"), "{e}");
-        let e = parse_measured_profiles(p, "t,x,y,u\n-0.1,0.08,0.01,1\n").unwrap_err().to_string();
+        let e = parse_measured_profiles(p, "t,x,y,u\n-0.1,0.08,0.01,1\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("m.csv:2") && e.contains("`t`"), "{e}");
-        let e = parse_measured_profiles(p, "t,x,y\n0.1,0.08,0.01\n").unwrap_err().to_string();
+        let e = parse_measured_profiles(p, "t,x,y\n0.1,0.08,0.01\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("`u`"), "{e}");
         assert!(parse_measured_profiles(p, "t,x,y,u\n").is_err());
     }
 
     #[test]
     fn including_adds_measured_stations() {
-        let m = [MeasuredPoint { t: 0.15, x: 0.08, y: 0.01, u: 0.0 }];
+        let m = [MeasuredPoint {
+            t: 0.15,
+            x: 0.08,
+            y: 0.01,
+            u: 0.0,
+        }];
         let s = ProfileSettings::default().including(&m);
         assert_eq!(s.times, vec![0.1, 0.2, 0.3, 0.15]);
         assert_eq!(s.xs, vec![0.08, 0.16, 0.24]);

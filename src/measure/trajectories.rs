@@ -30,14 +30,25 @@ pub const TRACER_COLUMNS: [&str; 4] = ["id", "t", "x", "y"];
 /// Parses a tracers CSV (see the module documentation); tracers sorted by id.
 pub fn parse_tracers(file: &Path, text: &str) -> Result<Vec<Tracer>> {
     let table = io::parse_table(file, text, &TRACER_COLUMNS, &[])?;
-    let col: Vec<usize> = TRACER_COLUMNS.iter().map(|c| table.column(c).expect("required")).collect();
+    let col: Vec<usize> = TRACER_COLUMNS
+        .iter()
+        .map(|c| table.column(c).expect("required"))
+        .collect();
     // Per id: (first line, start with its line, path rows with their lines).
-    type Rows = (usize, Option<([f64; 2], usize)>, Vec<(f64, [f64; 2], usize)>);
+    type Rows = (
+        usize,
+        Option<([f64; 2], usize)>,
+        Vec<(f64, [f64; 2], usize)>,
+    );
     let mut by_id: HashMap<u32, Rows> = HashMap::new();
     for (line, v) in &table.rows {
         let id = v[col[0]];
         if !(id >= 0.0 && id <= u32::MAX as f64 && id.fract() == 0.0) {
-            return Err(table.error(*line, "id", format!("`{id}` is not a non-negative integer id")));
+            return Err(table.error(
+                *line,
+                "id",
+                format!("`{id}` is not a non-negative integer id"),
+            ));
         }
         let (t, p) = (v[col[1]], [v[col[2]], v[col[3]]]);
         if t < 0.0 {
@@ -49,7 +60,9 @@ pub fn parse_tracers(file: &Path, text: &str) -> Result<Vec<Tracer>> {
                 return Err(table.error(
                     *line,
                     "t",
-                    format!("tracer {id} has a second start row (t = 0); the first is on line {first}"),
+                    format!(
+                        "tracer {id} has a second start row (t = 0); the first is on line {first}"
+                    ),
                 ));
             }
             entry.1 = Some((p, *line));
@@ -65,12 +78,21 @@ pub fn parse_tracers(file: &Path, text: &str) -> Result<Vec<Tracer>> {
         }
     }
     if by_id.is_empty() {
-        return Err(Error::input(file, 0, "rows", "no data rows after the header `id,t,x,y`"));
+        return Err(Error::input(
+            file,
+            0,
+            "rows",
+            "no data rows after the header `id,t,x,y`",
+        ));
     }
     let mut out = Vec::with_capacity(by_id.len());
     for (id, (first_line, start, mut path)) in by_id {
         let (start, _) = start.ok_or_else(|| {
-            table.error(first_line, "t", format!("tracer {id} has no start row with t = 0"))
+            table.error(
+                first_line,
+                "t",
+                format!("tracer {id} has no start row with t = 0"),
+            )
         })?;
         path.sort_by(|a, b| a.0.total_cmp(&b.0));
         out.push(Tracer {
@@ -151,8 +173,11 @@ pub fn follow_tracers(
     tracers: &[Tracer],
     settings: &TrajectorySettings,
 ) -> Result<Vec<TracerTrack>> {
-    if !(settings.until >= 0.0) {
-        return Err(Error::config("until", format!("{} s must be >= 0", settings.until)));
+    if settings.until.is_nan() || settings.until < 0.0 {
+        return Err(Error::config(
+            "until",
+            format!("{} s must be >= 0", settings.until),
+        ));
     }
     let first = frame_at(frames_dir, 0.0, settings.frame_tolerance)?;
     let mut tracks = start_tracks(frames_dir, &first, tracers, &settings.wall)?;
@@ -167,7 +192,12 @@ pub fn follow_tracers(
     Ok(tracks)
 }
 
-fn start_tracks(file: &Path, first: &Frame, tracers: &[Tracer], wall: &WallFilter) -> Result<Vec<TracerTrack>> {
+fn start_tracks(
+    file: &Path,
+    first: &Frame,
+    tracers: &[Tracer],
+    wall: &WallFilter,
+) -> Result<Vec<TracerTrack>> {
     let candidates: Vec<(u32, [f64; 3])> = first
         .ids
         .iter()
@@ -208,7 +238,12 @@ fn start_tracks(file: &Path, first: &Frame, tracers: &[Tracer], wall: &WallFilte
 /// Appends each track's sphere position in `frame`; a track whose sphere was missing from
 /// an earlier frame (last point before `previous` s) has ended and is not continued.
 fn extend_tracks(tracks: &mut [TracerTrack], frame: &Frame, previous: f64) {
-    let index: HashMap<u32, usize> = frame.ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+    let index: HashMap<u32, usize> = frame
+        .ids
+        .iter()
+        .enumerate()
+        .map(|(i, &id)| (id, i))
+        .collect();
     for tr in tracks.iter_mut() {
         let alive = tr.path.last().is_some_and(|p| p.0 == previous);
         if let (true, Some(&i)) = (alive, index.get(&tr.sphere_id)) {
@@ -251,10 +286,15 @@ pub fn write_trajectories_csv(dir: &Path, tracks: &[TracerTrack]) -> Result<Vec<
     let mut written = vec![path];
     if tracks.iter().any(|t| !t.errors.is_empty() || t.skipped > 0) {
         let path = dir.join("trajectory_errors.csv");
-        let rows = tracks
-            .iter()
-            .flat_map(|tr| tr.errors.iter().map(|(t, e)| vec![tr.tracer as f64, *t, *e]));
-        io::write_atomic(&path, io::format_csv(&["tracer", "t", "distance"], rows).as_bytes())?;
+        let rows = tracks.iter().flat_map(|tr| {
+            tr.errors
+                .iter()
+                .map(|(t, e)| vec![tr.tracer as f64, *t, *e])
+        });
+        io::write_atomic(
+            &path,
+            io::format_csv(&["tracer", "t", "distance"], rows).as_bytes(),
+        )?;
         written.push(path);
     }
     Ok(written)
@@ -288,13 +328,19 @@ mod tests {
         let text = "id,t,x,y\n0,0.01,0.111,0.05\n0,0,0.1,0.053\n5,0,0.199,0.05\n5,0.02,0.2,0.05\n0,0.005,0.105,0.05\n";
         let tracers = parse_tracers(Path::new("tr.csv"), text).unwrap();
         assert_eq!(tracers.len(), 2);
-        assert_eq!(tracers[0].path, vec![(0.005, [0.105, 0.05]), (0.01, [0.111, 0.05])]);
+        assert_eq!(
+            tracers[0].path,
+            vec![(0.005, [0.105, 0.05]), (0.01, [0.111, 0.05])]
+        );
 
         let dir = tempfile::tempdir().unwrap();
         for k in 0..=10 {
             write_frame(dir.path(), &frame(k as f64 * 0.005)).unwrap();
         }
-        let settings = TrajectorySettings { until: 0.03, ..TrajectorySettings::default() };
+        let settings = TrajectorySettings {
+            until: 0.03,
+            ..TrajectorySettings::default()
+        };
         let tracks = follow_tracers(dir.path(), &tracers, &settings).unwrap();
         let (a, b) = (&tracks[0], &tracks[1]);
         assert_eq!((a.tracer, a.sphere_id), (0, 1));
@@ -304,7 +350,11 @@ mod tests {
         let want = [(0.0, 0.003), (0.005, 0.0), (0.01, 0.001)];
         assert_eq!(a.errors.len(), 3);
         for (e, w) in a.errors.iter().zip(want) {
-            assert!((e.0 - w.0).abs() < 1e-12 && (e.1 - w.1).abs() < 1e-9, "{:?}", a.errors);
+            assert!(
+                (e.0 - w.0).abs() < 1e-12 && (e.1 - w.1).abs() < 1e-9,
+                "{:?}",
+                a.errors
+            );
         }
         // Tracer 5 follows sphere 2, which leaves after 10 ms: its 20 ms point is skipped.
         assert_eq!((b.sphere_id, b.path.len(), b.skipped), (2, 3, 1));
@@ -314,7 +364,10 @@ mod tests {
         let written = write_trajectories_csv(out.path(), &tracks).unwrap();
         assert_eq!(written.len(), 2);
         let text = std::fs::read_to_string(&written[0]).unwrap();
-        assert!(text.starts_with("tracer,sphere_id,t,x,y\n0,1,0,0.1,0.05\n"), "{text}");
+        assert!(
+            text.starts_with("tracer,sphere_id,t,x,y\n0,1,0,0.1,0.05\n"),
+            "{text}"
+        );
     }
 
     #[test]
@@ -323,7 +376,11 @@ mod tests {
         let cases = [
             ("id,t,x,y\n1,0.1,0,0\n", ":2", "no start row"),
             ("id,t,x,y\n1,0,0,0\n1,0,0,0\n", ":3", "second start"),
-            ("id,t,x,y\n1,0,0,0\n1,0.1,0,0\n1,0.1,0,0\n", ":4", "two rows"),
+            (
+                "id,t,x,y\n1,0,0,0\n1,0.1,0,0\n1,0.1,0,0\n",
+                ":4",
+                "two rows",
+            ),
             ("id,t,x,y\n-2,0,0,0\n", ":2", "`id`"),
             ("id,t,x,y\n1,-0.1,0,0\n", ":2", "`t`"),
             ("id,t,x,y\n1,0,zz,0\n", ":2", "`x`"),
@@ -332,15 +389,28 @@ mod tests {
         ];
         for (text, line, what) in cases {
             let e = parse_tracers(p, text).unwrap_err().to_string();
-            assert!(e.contains(&format!("tr.csv{line}")) && e.contains(what), "{text:?}: {e}");
+            assert!(
+                e.contains(&format!("tr.csv{line}")) && e.contains(what),
+                "{text:?}: {e}"
+            );
         }
     }
 
     #[test]
     fn no_wall_sphere_is_an_error() {
-        let f = Frame { time: 0.0, ids: vec![1], centres: vec![[0.1, 0.05, 0.1]], diameters: vec![0.016] };
-        let tr = [Tracer { id: 0, start: [0.1, 0.05], path: vec![] }];
-        let e = follow_in_frames(Path::new("frames"), &[f], &tr, &WallFilter::default()).unwrap_err();
+        let f = Frame {
+            time: 0.0,
+            ids: vec![1],
+            centres: vec![[0.1, 0.05, 0.1]],
+            diameters: vec![0.016],
+        };
+        let tr = [Tracer {
+            id: 0,
+            start: [0.1, 0.05],
+            path: vec![],
+        }];
+        let e =
+            follow_in_frames(Path::new("frames"), &[f], &tr, &WallFilter::default()).unwrap_err();
         assert!(e.to_string().contains("no sphere within"), "{e}");
     }
 }

@@ -115,7 +115,7 @@ pub fn depth_profile(
     x: f64,
     diameter: f64,
 ) -> Vec<ProfilePoint> {
-    if !(diameter > 0.0 && diameter.is_finite()) || !x.is_finite() {
+    if diameter <= 0.0 || !diameter.is_finite() || !x.is_finite() {
         return Vec::new();
     }
     let top = centres_xy
@@ -163,7 +163,10 @@ mod tests {
         assert!(w.is_adjacent([0.1, 0.1, 0.008]));
         assert!(w.is_adjacent([0.1, 0.1, 0.016]));
         assert!(!w.is_adjacent([0.1, 0.1, 0.017]));
-        let w = WallFilter { wall_z: 0.1, max_distance: 0.01 };
+        let w = WallFilter {
+            wall_z: 0.1,
+            max_distance: 0.01,
+        };
         assert!(w.is_adjacent([0.0, 0.0, 0.095]) && !w.is_adjacent([0.0, 0.0, 0.0]));
     }
 
@@ -176,7 +179,10 @@ mod tests {
         let r = [0.004, 0.008, 0.008];
         let v = [[1.0, 0.0], [3.0, 1.0], [100.0, 100.0]]; // third sphere outside the box
         let u = bulk_velocity(&c, &r, &v, [0.016, 0.016], 0.032).unwrap();
-        assert!((u[0] - 7.0 / 3.0).abs() < 1e-12 && (u[1] - 2.0 / 3.0).abs() < 1e-12, "{u:?}");
+        assert!(
+            (u[0] - 7.0 / 3.0).abs() < 1e-12 && (u[1] - 2.0 / 3.0).abs() < 1e-12,
+            "{u:?}"
+        );
         // Both wholly inside: plain area weights (1 : 4).
         let c = [[0.010, 0.010], [0.020, 0.020]];
         let u = bulk_velocity(&c, &r[..2], &v[..2], [0.016, 0.016], 0.032).unwrap();
