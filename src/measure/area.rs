@@ -178,9 +178,16 @@ mod tests {
         let exact = PI * r * r;
         // Tolerance 1e-4 relative (midpoint rule, strip height r / 800).
         assert!((a - exact).abs() < 1e-4 * exact, "{a} vs {exact}");
-        // At the default resolution: 1 % for a single isolated disc.
-        let a = projected_area(&[[0.1, 0.05, 0.02]], &[2.0 * r], &AreaSettings::default());
-        assert!((a - exact).abs() < 1e-2 * exact, "{a} vs {exact}");
+        // At the default resolution (r / 20), isolated discs at 50 heights: 0.5 % relative
+        // (the midpoint rule is worst on an isolated disc; measured worst 3.5e-3).
+        let mut worst: f64 = 0.0;
+        for k in 0..50 {
+            let y = 0.05 + k as f64 * 1.3e-5;
+            let a = projected_area(&[[0.1, y, 0.02]], &[2.0 * r], &AreaSettings::default());
+            worst = worst.max((a - exact).abs() / exact);
+        }
+        eprintln!("single disc at the default resolution: worst relative error {worst:.2e}");
+        assert!(worst < 5e-3, "{worst}");
     }
 
     #[test]

@@ -15,4 +15,11 @@ pub mod velocity;
 pub use area::{projected_area, AreaSettings};
 pub use frames::{frame_at, list_frames, ptv_frame_velocities, read_frame, write_frame, Frame};
 pub use overlap::disc_rectangle_overlap;
+pub use profiles::{
+    compare_profiles, read_measured_profiles, simulated_profiles, write_profiles_csv,
+    MeasuredPoint, ProfileComparison, ProfileRow, ProfileSettings,
+};
+pub use trajectories::{
+    follow_tracers, read_tracers, write_trajectories_csv, Tracer, TracerTrack, TrajectorySettings,
+};
 pub use velocity::{bulk_velocity, depth_profile, ptv_velocity, ProfilePoint, WallFilter};

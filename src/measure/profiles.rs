@@ -113,9 +113,9 @@ pub fn profiles_from_frames(
         .collect();
     let (mut c, mut r, mut v) = (Vec::new(), Vec::new(), Vec::new());
     for (id, mid, vel) in ptv_frame_velocities(before, after)? {
-        if wall.is_adjacent(mid) {
+        if let (true, Some(&radius)) = (wall.is_adjacent(mid), radius.get(&id)) {
             c.push([mid[0], mid[1]]);
-            r.push(radius[&id]);
+            r.push(radius);
             v.push([vel[0], vel[1]]);
         }
     }

@@ -246,8 +246,8 @@ fn extend_tracks(tracks: &mut [TracerTrack], frame: &Frame, previous: f64) {
         .collect();
     for tr in tracks.iter_mut() {
         let alive = tr.path.last().is_some_and(|p| p.0 == previous);
-        if let (true, Some(&i)) = (alive, index.get(&tr.sphere_id)) {
-            let c = frame.centres[i];
+        let centre = index.get(&tr.sphere_id).and_then(|&i| frame.centres.get(i));
+        if let (true, Some(c)) = (alive, centre) {
             tr.path.push((frame.time, [c[0], c[1]]));
         }
     }
