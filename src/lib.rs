@@ -13,11 +13,18 @@
 //! - [`io`]: atomic writes, strict CSV tables, locks, the Ctrl-C flag.
 #![warn(missing_docs)]
 
+pub mod commands;
 pub mod contact;
 pub mod engine;
 pub mod error;
+pub mod flume;
 pub mod io;
 pub mod measure;
+pub mod packing;
 pub mod plot;
+pub mod progress;
+pub mod rng;
+pub mod simulate;
+pub mod vtk;
 
 pub use error::{Error, Result};

@@ -1,1 +1,238 @@
-fn main() {}
+//! The `flumecal` command line: parses arguments and calls the library.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use flumecal::commands;
+use flumecal::error::exit_code;
+use flumecal::measure::{profiles::ProfileSettings, trajectories::TrajectorySettings};
+use flumecal::simulate::ForwardOptions;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Calibrate DEM contact friction against a laboratory granular avalanche, then run it forward.
+#[derive(Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+fn parse_list(text: &str) -> Result<Vec<f64>, String> {
+    text.split(',')
+        .map(|s| s.trim().parse::<f64>().map_err(|_| format!("`{s}` is not a number")))
+        .collect()
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the derived contact constants per pair kind.
+    Contact {
+        /// Scene TOML file (default: the paper's flume and spheres).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Pour, settle and level a packing in the closed reservoir.
+    Fill {
+        /// Tilt (degrees), overriding the scene's.
+        #[arg(long)]
+        angle: Option<f64>,
+        /// Random seed of the pour.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output packing CSV (a JSON record is written beside it).
+        #[arg(long)]
+        out: PathBuf,
+        /// Scene TOML file.
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Convert a LAMMPS data file (atom style sphere) into a packing CSV in the flume frame.
+    ImportLammps {
+        /// LAMMPS data file.
+        input: PathBuf,
+        /// Output packing CSV.
+        #[arg(long)]
+        out: PathBuf,
+        /// Scene TOML file (its reservoir is checked).
+        #[arg(long)]
+        scene: Option<PathBuf>,
+    },
+    /// Run the avalanche forward from a packing.
+    Simulate {
+        /// Tilt (degrees), overriding the scene's.
+        #[arg(long)]
+        angle: Option<f64>,
+        /// Packing CSV (from `fill` or `import-lammps`).
+        #[arg(long)]
+        packing: PathBuf,
+        /// Friction f_ss,f_sb,f_sw.
+        #[arg(long, conflicts_with = "report")]
+        friction: Option<String>,
+        /// Take the friction from a calibration report.json.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// End time (s after the gate opens).
+        #[arg(long, default_value_t = 1.0)]
+        until: f64,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Scene TOML file.
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        /// A(t)/A0 sampling interval (s).
+        #[arg(long, default_value_t = 0.005)]
+        sample_interval: f64,
+        /// Times (s) of PTV frame pairs, comma-separated.
+        #[arg(long, default_value = "0.1,0.2,0.3", value_parser = parse_list)]
+        ptv_times: Vec<f64>,
+        /// PTV interval Delta_T (s).
+        #[arg(long, default_value_t = 0.002)]
+        ptv_interval: f64,
+        /// Interval of frames for trajectories (s); 0 writes none.
+        #[arg(long, default_value_t = 0.01)]
+        frame_interval: f64,
+        /// Interval of VTK (.vtp) snapshots for ParaView (s); 0 writes none.
+        #[arg(long, default_value_t = 0.0)]
+        vtk_interval: f64,
+        /// Measured A(t)/A0 curve to plot against.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Run to --until even when the reservoir is empty or nothing moves.
+        #[arg(long)]
+        no_early_stop: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Bulk velocity depth profiles from a run's frames.
+    Profiles {
+        /// Run folder written by `simulate`.
+        #[arg(long)]
+        run: PathBuf,
+        /// Stations x (m).
+        #[arg(long, default_value = "0.08,0.16,0.24", value_parser = parse_list)]
+        x: Vec<f64>,
+        /// Times t (s).
+        #[arg(long, default_value = "0.1,0.2,0.3", value_parser = parse_list)]
+        t: Vec<f64>,
+        /// Measured profiles CSV `t,x,y,u`.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Follow measured tracers through a run.
+    Trajectories {
+        /// Run folder written by `simulate`.
+        #[arg(long)]
+        run: PathBuf,
+        /// Tracers CSV `id,t,x,y`.
+        #[arg(long)]
+        tracers: PathBuf,
+        /// End of the window (s).
+        #[arg(long, default_value_t = 0.45)]
+        until: f64,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    flumecal::io::install_interrupt_handler();
+    match cli.command {
+        Command::Contact { config, json } => {
+            let scene = commands::load_scene(config.as_deref(), None)?;
+            if json {
+                let (rows, dt) = commands::contact_rows(&scene);
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "pairs": rows, "time_step": dt }))?);
+            } else {
+                print!("{}", commands::contact_text(&scene));
+            }
+        }
+        Command::Fill { angle, seed, out, scene, quiet } => {
+            let scene = commands::load_scene(scene.as_deref(), angle)?;
+            let record = commands::fill(&scene, seed, &out, quiet)?;
+            println!(
+                "wrote {} ({} spheres, settled {:.3} s, surface {:.3} m above the base)",
+                out.display(),
+                scene.sphere_count(),
+                record.settle_time,
+                record.surface_height
+            );
+        }
+        Command::ImportLammps { input, out, scene } => {
+            let scene = commands::load_scene(scene.as_deref(), None)?;
+            let n = commands::import_lammps(&input, &out, &scene)?;
+            println!("wrote {} ({n} spheres)", out.display());
+        }
+        Command::Simulate {
+            angle, packing, friction, report, until, out, scene, sample_interval, ptv_times, ptv_interval,
+            frame_interval, vtk_interval, data, no_early_stop, quiet,
+        } => {
+            let mut scene = commands::load_scene(scene.as_deref(), angle)?;
+            if let Some(f) = friction {
+                scene = scene.with_friction(commands::parse_friction(&f)?)?;
+            }
+            if let Some(r) = report {
+                scene = scene.with_friction(commands::friction_from_report(&r)?)?;
+            }
+            let options = ForwardOptions {
+                until,
+                sample_interval,
+                ptv_times,
+                ptv_interval,
+                frame_interval: (frame_interval > 0.0).then_some(frame_interval),
+                vtk_interval: (vtk_interval > 0.0).then_some(vtk_interval),
+                stop_early: !no_early_stop,
+                ..Default::default()
+            };
+            let s = commands::simulate(&scene, &packing, &options, &out, data.as_deref(), quiet)?;
+            println!(
+                "{}: t = {:.3} s, {} steps, {:.1} s wall, {:.3e} particle-steps/s, A/A0 = {:.4}, stop: {:?}",
+                out.display(),
+                s.simulated_time,
+                s.steps,
+                s.wall_seconds,
+                s.particle_steps_per_second,
+                s.final_area_ratio.unwrap_or(f64::NAN),
+                s.stop
+            );
+        }
+        Command::Profiles { run, x, t, data, out } => {
+            let settings = ProfileSettings { xs: x, times: t, ..Default::default() };
+            for f in commands::profiles(&run, &settings, data.as_deref(), &out)? {
+                println!("wrote {}", f.display());
+            }
+        }
+        Command::Trajectories { run, tracers, until, out } => {
+            let settings = TrajectorySettings { until, ..Default::default() };
+            for f in commands::trajectories(&run, &tracers, &settings, &out).context("trajectories")? {
+                println!("wrote {}", f.display());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::from(exit_code::OK),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            let code = e
+                .chain()
+                .find_map(|c| c.downcast_ref::<flumecal::Error>())
+                .map_or(1, |fe| fe.exit_code());
+            ExitCode::from(code)
+        }
+    }
+}

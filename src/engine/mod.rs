@@ -87,8 +87,6 @@ pub struct Simulation {
     grid: Grid,
     #[serde(skip)]
     pair_out: Vec<ContactForce>,
-    #[serde(skip)]
-    ready: bool,
 }
 
 impl Simulation {
@@ -124,7 +122,6 @@ impl Simulation {
             energy_ceiling: None,
             grid: Grid::default(),
             pair_out: Vec::new(),
-            ready: false,
         })
     }
 
@@ -157,10 +154,11 @@ impl Simulation {
     /// Advances one time step.
     pub fn step(&mut self) -> Result<()> {
         let dt = self.settings.time_step;
-        if !self.ready {
+        // the first step builds the list and the initial forces; a simulation restored from a
+        // checkpoint has both and continues bit-identically
+        if self.neighbors.rebuilds == 0 {
             self.rebuild();
             self.compute_forces(false);
-            self.ready = true;
             if self.energy_ceiling.is_none() {
                 self.energy_ceiling = Some(self.energy_bound());
             }

@@ -6,6 +6,7 @@
 //! camera looks at the sidewall z = 0. Lengths in m, times in s, velocities in m/s.
 
 pub mod area;
+pub mod curve;
 pub mod frames;
 pub mod overlap;
 pub mod profiles;

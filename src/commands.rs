@@ -1,0 +1,176 @@
+//! The work behind each subcommand, so that `main.rs` only parses arguments.
+
+use crate::contact::{ContactTable, PairKind};
+use crate::error::{Error, Result};
+use crate::flume::Scene;
+use crate::measure::{curve, profiles, trajectories};
+use crate::packing;
+use crate::simulate::{self, ForwardOptions, Summary};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+/// Loads the scene file, or the paper's scene, and applies an angle override.
+pub fn load_scene(path: Option<&Path>, angle: Option<f64>) -> Result<Scene> {
+    let mut scene = match path {
+        Some(p) => Scene::from_file(p)?,
+        None => Scene::default(),
+    };
+    if let Some(a) = angle {
+        crate::flume::validate_angle("--angle", a)?;
+        scene.angle = a;
+    }
+    scene.validate()?;
+    Ok(scene)
+}
+
+/// Parses `f_ss,f_sb,f_sw`.
+pub fn parse_friction(text: &str) -> Result<[f64; 3]> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(Error::config("--friction", format!("`{text}` must be three numbers f_ss,f_sb,f_sw")));
+    }
+    let mut f = [0.0; 3];
+    for (k, p) in parts.iter().enumerate() {
+        f[k] = p.parse().map_err(|_| Error::config(format!("--friction ({})", PairKind::ALL[k].name()), format!("`{p}` is not a number")))?;
+        crate::contact::validate_friction(&format!("--friction ({})", PairKind::ALL[k].name()), f[k])?;
+    }
+    Ok(f)
+}
+
+/// One row of `flumecal contact`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ContactRow {
+    /// Pair kind.
+    pub kind: PairKind,
+    /// k_n (N/m).
+    pub normal_stiffness: f64,
+    /// c_n (N s/m).
+    pub normal_damping: f64,
+    /// zeta (-).
+    pub damping_ratio: f64,
+    /// Contact duration (s).
+    pub contact_time: f64,
+    /// Restitution (-).
+    pub restitution: f64,
+    /// Friction (-).
+    pub friction: f64,
+    /// k_t at F_n = m g (N/m).
+    pub tangential_stiffness_at_weight: f64,
+    /// Largest stable time step (s).
+    pub max_time_step: f64,
+}
+
+/// The derived constants per pair kind, and the scene's time step.
+pub fn contact_rows(scene: &Scene) -> (Vec<ContactRow>, f64) {
+    let table: ContactTable = scene.contact_table();
+    let weight = scene.sphere_mass() * crate::flume::GRAVITY;
+    let rows = table
+        .kinds
+        .iter()
+        .map(|p| ContactRow {
+            kind: p.kind,
+            normal_stiffness: p.normal_stiffness,
+            normal_damping: p.normal_damping,
+            damping_ratio: p.damping_ratio,
+            contact_time: p.contact_time,
+            restitution: p.restitution,
+            friction: p.friction,
+            tangential_stiffness_at_weight: p.tangential_stiffness(weight),
+            max_time_step: p.max_stable_time_step(),
+        })
+        .collect();
+    (rows, scene.time_step())
+}
+
+/// Text table of [`contact_rows`].
+pub fn contact_text(scene: &Scene) -> String {
+    let (rows, dt) = contact_rows(scene);
+    let mut s = format!(
+        "{:<14} {:>11} {:>10} {:>8} {:>10} {:>6} {:>6} {:>13} {:>11}\n",
+        "pair", "k_n [N/m]", "c_n [Ns/m]", "zeta", "tau [s]", "e", "f", "k_t(mg) [N/m]", "dt_max [s]"
+    );
+    for r in rows {
+        s += &format!(
+            "{:<14} {:>11.4e} {:>10.4} {:>8.5} {:>10.4e} {:>6.3} {:>6.3} {:>13.4e} {:>11.3e}\n",
+            r.kind.name(), r.normal_stiffness, r.normal_damping, r.damping_ratio, r.contact_time, r.restitution, r.friction, r.tangential_stiffness_at_weight, r.max_time_step
+        );
+    }
+    s += &format!("time step: {dt:.4e} s (shortest contact duration / {})\n", crate::flume::STEPS_PER_CONTACT);
+    s
+}
+
+/// `flumecal fill`: pours, settles and writes a packing (CSV + JSON record).
+pub fn fill(scene: &Scene, seed: u64, out: &Path, quiet: bool) -> Result<packing::PackingRecord> {
+    let (p, record) = packing::fill(scene, seed, quiet)?;
+    packing::write(out, &p, Some(&record))?;
+    Ok(record)
+}
+
+/// `flumecal import-lammps`: converts a LAMMPS data file into a packing CSV.
+pub fn import_lammps(input: &Path, out: &Path, scene: &Scene) -> Result<usize> {
+    let p = packing::import_lammps(input)?;
+    p.validate(input, scene)?;
+    packing::write(out, &p, None)?;
+    Ok(p.len())
+}
+
+/// `flumecal simulate`: a forward run into `out`, with an A(t)/A0 plot (against `data` if given).
+pub fn simulate(scene: &Scene, packing_path: &Path, options: &ForwardOptions, out: &Path, data: Option<&Path>, quiet: bool) -> Result<Summary> {
+    let measured = data.map(curve::read_area_curve).transpose()?;
+    let packing = packing::read(packing_path, scene)?;
+    let result = simulate::run_forward(scene, &packing, packing_path, options, out, quiet);
+    // the plot is drawn from what was written, also after a failure
+    let area = read_area_samples(&out.join("area.csv"))?;
+    let measured_points = measured.as_ref().map(|c| c.points());
+    crate::plot::plot_area(&out.join("area.svg"), &area, measured_points.as_deref(), None, &format!("A(t)/A0, {} degrees", scene.angle))?;
+    result
+}
+
+/// (t, area_ratio) of an `area.csv` written by `simulate`.
+pub fn read_area_samples(path: &Path) -> Result<Vec<(f64, f64)>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let t = crate::io::read_table(path, &["t", "area_ratio"], &["in_reservoir", "count_ratio"])?;
+    let (ct, ca) = (t.column("t").unwrap_or(0), t.column("area_ratio").unwrap_or(1));
+    Ok(t.rows.iter().map(|(_, r)| (r[ct], r[ca])).collect())
+}
+
+/// `flumecal profiles`: depth profiles from a run's frames, optionally against measurements.
+pub fn profiles(run: &Path, settings: &profiles::ProfileSettings, data: Option<&Path>, out: &Path) -> Result<Vec<PathBuf>> {
+    let measured = data.map(profiles::read_measured_profiles).transpose()?;
+    let settings = match &measured {
+        Some(m) => settings.clone().including(m),
+        None => settings.clone(),
+    };
+    let rows = profiles::simulated_profiles(run, &settings)?;
+    let comparison = measured.as_ref().map(|m| profiles::compare_profiles(&rows, m));
+    let mut files = profiles::write_profiles_csv(out, &rows, comparison.as_deref())?;
+    let svg = out.join("profiles.svg");
+    crate::plot::plot_profiles(&svg, &rows, measured.as_deref(), "bulk velocity depth profiles")?;
+    files.push(svg);
+    Ok(files)
+}
+
+/// `flumecal trajectories`: follows tracers through a run's frames.
+pub fn trajectories(run: &Path, tracers: &Path, settings: &trajectories::TrajectorySettings, out: &Path) -> Result<Vec<PathBuf>> {
+    let tracers = trajectories::read_tracers(tracers)?;
+    let tracks = trajectories::follow_tracers(&run.join("frames"), &tracers, settings)?;
+    let mut files = trajectories::write_trajectories_csv(out, &tracks)?;
+    let svg = out.join("trajectories.svg");
+    crate::plot::plot_trajectories(&svg, &tracks, Some(&tracers), "tracer trajectories")?;
+    files.push(svg);
+    Ok(files)
+}
+
+/// The best friction (f_ss, f_sb, f_sw) of a calibration report.json.
+pub fn friction_from_report(path: &Path) -> Result<[f64; 3]> {
+    let text = crate::io::read_text(path)?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::input(path, e.line(), "report", e.to_string()))?;
+    let best = value.pointer("/best/friction").and_then(|v| v.as_array()).ok_or_else(|| Error::input(path, 0, "best.friction", "missing: is this a flumecal calibration report.json?"))?;
+    let f: Vec<f64> = best.iter().filter_map(|v| v.as_f64()).collect();
+    if f.len() != 3 {
+        return Err(Error::input(path, 0, "best.friction", "must hold three numbers f_ss, f_sb, f_sw"));
+    }
+    Ok([f[0], f[1], f[2]])
+}

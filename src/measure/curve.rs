@@ -1,0 +1,124 @@
+//! Measured A(t)/A0 curves: CSV `t,area_ratio` (s from the gate opening; -), the input of the
+//! calibration.
+
+use crate::error::{Error, Result};
+use crate::io;
+use std::path::{Path, PathBuf};
+
+/// Largest area ratio accepted (a little above 1 for a packing that dilates at release).
+pub const MAX_AREA_RATIO: f64 = 1.05;
+/// Fewest points a curve must have.
+pub const MIN_POINTS: usize = 3;
+
+/// A measured curve: strictly increasing times with their area ratios.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AreaCurve {
+    /// The file it came from.
+    pub file: PathBuf,
+    /// Times (s), strictly increasing, >= 0.
+    pub times: Vec<f64>,
+    /// A/A0 at those times (-), in [0, 1.05].
+    pub ratios: Vec<f64>,
+}
+
+impl AreaCurve {
+    /// The last measured time (s): a calibration run simulates up to here.
+    pub fn end_time(&self) -> f64 {
+        self.times.last().copied().unwrap_or(0.0)
+    }
+
+    /// The (t, ratio) points.
+    pub fn points(&self) -> Vec<(f64, f64)> {
+        self.times.iter().copied().zip(self.ratios.iter().copied()).collect()
+    }
+}
+
+/// Parses a curve; errors name the file, the line and the column.
+pub fn parse_area_curve(file: &Path, text: &str) -> Result<AreaCurve> {
+    let table = io::parse_table(file, text, &["t", "area_ratio"], &[])?;
+    let (ct, ca) = (table.column("t").unwrap_or(0), table.column("area_ratio").unwrap_or(1));
+    let mut curve = AreaCurve { file: file.to_path_buf(), times: Vec::new(), ratios: Vec::new() };
+    let mut previous: Option<(usize, f64)> = None;
+    for (line, row) in &table.rows {
+        let (t, a) = (row[ct], row[ca]);
+        if t < 0.0 {
+            return Err(Error::input(file, *line, "t", format!("time {t} s is before the gate opened (t must be >= 0)")));
+        }
+        if let Some((pl, pt)) = previous {
+            if t == pt {
+                return Err(Error::input(file, *line, "t", format!("time {t} s repeats line {pl}; times must be strictly increasing")));
+            }
+            if t < pt {
+                return Err(Error::input(file, *line, "t", format!("time {t} s comes after {pt} s on line {pl}; times must be sorted increasing")));
+            }
+        }
+        if !(0.0..=MAX_AREA_RATIO).contains(&a) {
+            return Err(Error::input(file, *line, "area_ratio", format!("{a} is outside [0, {MAX_AREA_RATIO}]; the column is A(t)/A0, not an area")));
+        }
+        previous = Some((*line, t));
+        curve.times.push(t);
+        curve.ratios.push(a);
+    }
+    if curve.times.len() < MIN_POINTS {
+        return Err(Error::input(file, 0, "t", format!("{} data points; a curve needs at least {MIN_POINTS}", curve.times.len())));
+    }
+    Ok(curve)
+}
+
+/// Reads a curve from a file (see [`parse_area_curve`]).
+pub fn read_area_curve(path: &Path) -> Result<AreaCurve> {
+    parse_area_curve(path, &io::read_text(path)?)
+}
+
+/// Linear interpolation of sampled (t, y), sorted by t, at `t`; clamps outside the range.
+pub fn interpolate(samples: &[(f64, f64)], t: f64) -> Option<f64> {
+    let first = samples.first()?;
+    if t <= first.0 {
+        return Some(first.1);
+    }
+    let k = samples.partition_point(|s| s.0 < t);
+    if k >= samples.len() {
+        return samples.last().map(|s| s.1);
+    }
+    let (a, b) = (samples[k - 1], samples[k]);
+    Some(a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<AreaCurve> {
+        parse_area_curve(Path::new("a.csv"), text)
+    }
+
+    #[test]
+    fn accepts_a_good_curve() {
+        let c = parse("t,area_ratio\n0,1\n0.1,0.9\n0.2,0.7\n").unwrap();
+        assert_eq!(c.end_time(), 0.2);
+    }
+
+    #[test]
+    fn rejects_bad_curves_with_line_and_column() {
+        let cases = [
+            ("t,area_ratio\n0,1\n0.2,0.9\n0.1,0.7\n", "a.csv:4: field `t`"),
+            ("t,area_ratio\n0,1\n0.1,0.9\n0.1,0.7\n", "repeats line 3"),
+            ("t,area_ratio\n0,1\n0.1,NaN\n0.2,0.7\n", "a.csv:3: field `area_ratio`"),
+            ("t,area_ratio\n0,1\n0.1,1.2\n0.2,0.7\n", "outside [0, 1.05]"),
+            ("t,area_ratio\n0,1\n0.1,0.9\n", "at least 3"),
+            ("t,area_ratio\n-0.1,1\n0.1,0.9\n0.2,0.8\n", "before the gate"),
+        ];
+        for (text, expect) in cases {
+            let e = parse(text).unwrap_err().to_string();
+            assert!(e.contains(expect), "{e} should contain {expect}");
+        }
+    }
+
+    #[test]
+    fn interpolates_linearly_and_clamps() {
+        let s = [(0.0, 1.0), (1.0, 0.0)];
+        assert_eq!(interpolate(&s, 0.25), Some(0.75));
+        assert_eq!(interpolate(&s, -1.0), Some(1.0));
+        assert_eq!(interpolate(&s, 2.0), Some(0.0));
+    }
+}
