@@ -17,12 +17,6 @@ struct Cli {
     command: Command,
 }
 
-fn parse_list(text: &str) -> Result<Vec<f64>, String> {
-    text.split(',')
-        .map(|s| s.trim().parse::<f64>().map_err(|_| format!("`{s}` is not a number")))
-        .collect()
-}
-
 #[derive(Subcommand)]
 enum Command {
     /// Print the derived contact constants per pair kind.
@@ -90,7 +84,7 @@ enum Command {
         #[arg(long, default_value_t = 0.005)]
         sample_interval: f64,
         /// Times (s) of PTV frame pairs, comma-separated.
-        #[arg(long, default_value = "0.1,0.2,0.3", value_parser = parse_list)]
+        #[arg(long, default_value = "0.1,0.2,0.3", value_delimiter = ',')]
         ptv_times: Vec<f64>,
         /// PTV interval Delta_T (s).
         #[arg(long, default_value_t = 0.002)]
@@ -117,10 +111,10 @@ enum Command {
         #[arg(long)]
         run: PathBuf,
         /// Stations x (m).
-        #[arg(long, default_value = "0.08,0.16,0.24", value_parser = parse_list)]
+        #[arg(long, default_value = "0.08,0.16,0.24", value_delimiter = ',')]
         x: Vec<f64>,
         /// Times t (s).
-        #[arg(long, default_value = "0.1,0.2,0.3", value_parser = parse_list)]
+        #[arg(long, default_value = "0.1,0.2,0.3", value_delimiter = ',')]
         t: Vec<f64>,
         /// Measured profiles CSV `t,x,y,u`.
         #[arg(long)]
