@@ -174,3 +174,23 @@ pub fn friction_from_report(path: &Path) -> Result<[f64; 3]> {
     }
     Ok([f[0], f[1], f[2]])
 }
+
+/// `flumecal calibrate`: assembles and validates the configuration, then calibrates.
+pub fn calibrate(angles: &[f64], data: &[PathBuf], config: Option<&Path>, out: &Path, workers: Option<usize>, quiet: bool) -> Result<crate::calibrate::Report> {
+    use crate::calibrate::config::{CalibrationConfig, Target};
+    let mut cfg = match config {
+        Some(p) => CalibrationConfig::from_file(p)?,
+        None => CalibrationConfig::default(),
+    };
+    if angles.len() != data.len() {
+        return Err(Error::config("--angle/--data", format!("{} angles but {} data files: give one --data after each --angle", angles.len(), data.len())));
+    }
+    if !angles.is_empty() {
+        cfg.targets = angles.iter().zip(data).map(|(&angle, d)| Target { angle, data: d.clone() }).collect();
+    }
+    if let Some(w) = workers {
+        cfg.search.workers = w;
+    }
+    let runner = crate::calibrate::runner::LocalPool::new(cfg.search.workers)?;
+    crate::calibrate::calibrate(cfg, out, &runner, quiet)
+}

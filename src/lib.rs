@@ -13,6 +13,7 @@
 //! - [`io`]: atomic writes, strict CSV tables, locks, the Ctrl-C flag.
 #![warn(missing_docs)]
 
+pub mod calibrate;
 pub mod commands;
 pub mod contact;
 pub mod engine;

@@ -98,10 +98,34 @@ enum Command {
         /// Measured A(t)/A0 curve to plot against.
         #[arg(long)]
         data: Option<PathBuf>,
+        /// Write no frames at all (no PTV pairs, no trajectory frames): A(t) only.
+        #[arg(long)]
+        no_frames: bool,
         /// Run to --until even when the reservoir is empty or nothing moves.
         #[arg(long)]
         no_early_stop: bool,
         /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Find (f_ss, f_sb, f_sw) that reproduce measured A(t)/A0 curves.
+    Calibrate {
+        /// Tilt (degrees) of a measured curve; repeat with --data for a joint calibration.
+        #[arg(long)]
+        angle: Vec<f64>,
+        /// Measured curve CSV `t,area_ratio`, one per --angle, in the same order.
+        #[arg(long)]
+        data: Vec<PathBuf>,
+        /// Calibration TOML (scene, bounds, search, packing seeds, targets).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Output folder: evaluations, packings, report.json, plots. Rerun to resume.
+        #[arg(long)]
+        out: PathBuf,
+        /// Worker threads (0 = one per core), overriding the config.
+        #[arg(long)]
+        workers: Option<usize>,
+        /// No progress bars.
         #[arg(long)]
         quiet: bool,
     },
@@ -170,7 +194,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Simulate {
             angle, packing, friction, report, until, out, scene, sample_interval, ptv_times, ptv_interval,
-            frame_interval, vtk_interval, data, no_early_stop, quiet,
+            frame_interval, vtk_interval, data, no_frames, no_early_stop, quiet,
         } => {
             let mut scene = commands::load_scene(scene.as_deref(), angle)?;
             if let Some(f) = friction {
@@ -182,9 +206,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let options = ForwardOptions {
                 until,
                 sample_interval,
-                ptv_times,
+                ptv_times: if no_frames { Vec::new() } else { ptv_times },
                 ptv_interval,
-                frame_interval: (frame_interval > 0.0).then_some(frame_interval),
+                frame_interval: (frame_interval > 0.0 && !no_frames).then_some(frame_interval),
                 vtk_interval: (vtk_interval > 0.0).then_some(vtk_interval),
                 stop_early: !no_early_stop,
                 ..Default::default()
@@ -200,6 +224,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 s.final_area_ratio.unwrap_or(f64::NAN),
                 s.stop
             );
+        }
+        Command::Calibrate { angle, data, config, out, workers, quiet } => {
+            let report = commands::calibrate(&angle, &data, config.as_deref(), &out, workers, quiet)?;
+            print!("{}", flumecal::calibrate::summary_text(&report));
+            println!("report: {}", out.join("report.json").display());
         }
         Command::Profiles { run, x, t, data, out } => {
             let settings = ProfileSettings { xs: x, times: t, ..Default::default() };

@@ -1,0 +1,204 @@
+//! Calibration settings: targets (angle + measured curve), bounds, search settings, packing
+//! seeds. Read from TOML (`--config`) or assembled from the command line, and validated
+//! before any simulation starts.
+
+use crate::contact::{validate_friction, MAX_FRICTION};
+use crate::error::{Error, Result};
+use crate::flume::{parse_toml, validate_angle, Scene};
+use crate::measure::curve::{read_area_curve, AreaCurve};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One measured curve at one tilt.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Target {
+    /// Tilt (degrees).
+    pub angle: f64,
+    /// CSV `t,area_ratio` (relative to the config file's folder when read from TOML).
+    pub data: PathBuf,
+}
+
+/// Search bounds of (f_ss, f_sb, f_sw), each [low, high].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Bounds {
+    /// Sphere-sphere friction range.
+    pub f_ss: [f64; 2],
+    /// Sphere-base friction range.
+    pub f_sb: [f64; 2],
+    /// Sphere-wall friction range.
+    pub f_sw: [f64; 2],
+}
+
+impl Default for Bounds {
+    /// The literature ranges of PHYSICS.md: glass-glass 0.09-0.5, glass-aluminium 0.1-0.5,
+    /// sphere-sidewall 0.05-0.17 (widened to 0.02-0.3).
+    fn default() -> Self {
+        Bounds {
+            f_ss: [0.09, 0.5],
+            f_sb: [0.1, 0.5],
+            f_sw: [0.02, 0.3],
+        }
+    }
+}
+
+impl Bounds {
+    /// The three ranges in order.
+    pub fn as_array(&self) -> [[f64; 2]; 3] {
+        [self.f_ss, self.f_sb, self.f_sw]
+    }
+}
+
+/// How the optimiser searches.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Search {
+    /// Grid levels per coefficient in the screening (1 = the middle of the range).
+    pub grid_levels: [usize; 3],
+    /// Evaluations run at once (fixed, so that results do not depend on the machine).
+    pub batch_size: usize,
+    /// Worker threads of the local pool (0 = one per core).
+    pub workers: usize,
+    /// Nelder-Mead runs, each started from one of the best grid points.
+    pub nelder_mead_starts: usize,
+    /// Cap on Nelder-Mead iterations per start.
+    pub nelder_mead_iterations: u64,
+    /// Stop Nelder-Mead when the standard deviation of the simplex's costs falls below this.
+    pub nelder_mead_tolerance: f64,
+    /// Cap on the total number of evaluations (grid + refinement + repeats).
+    pub max_evaluations: usize,
+    /// Stop screening runs early once they are certainly worse than the best so far.
+    pub early_stopping: bool,
+    /// Objective given to a failed run (a large finite penalty).
+    pub failure_penalty: f64,
+}
+
+impl Default for Search {
+    fn default() -> Self {
+        Search {
+            grid_levels: [3, 3, 3],
+            batch_size: 2,
+            workers: 0,
+            nelder_mead_starts: 1,
+            nelder_mead_iterations: 25,
+            nelder_mead_tolerance: 1e-5,
+            max_evaluations: 80,
+            early_stopping: true,
+            failure_penalty: 10.0,
+        }
+    }
+}
+
+/// Everything a calibration needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// Measured curves; several calibrate jointly (one friction set for all angles).
+    pub targets: Vec<Target>,
+    /// The scene (its angle is replaced by each target's).
+    pub scene: Scene,
+    /// Search bounds.
+    pub bounds: Bounds,
+    /// Search settings.
+    pub search: Search,
+    /// Packing seeds: the first gives the common packing of every candidate, the others repeat
+    /// the optimum to measure the noise floor.
+    pub packing_seeds: Vec<u64>,
+    /// Folder of ready packings named `a{angle}_s{seed}.csv` (searched before filling anew).
+    pub packing_dir: Option<PathBuf>,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        CalibrationConfig {
+            targets: Vec::new(),
+            scene: Scene::default(),
+            bounds: Bounds::default(),
+            search: Search::default(),
+            packing_seeds: vec![1, 2, 3],
+            packing_dir: None,
+        }
+    }
+}
+
+/// A validated configuration with its measured curves loaded.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// The configuration.
+    pub config: CalibrationConfig,
+    /// Measured curve of each target.
+    pub curves: Vec<AreaCurve>,
+}
+
+impl CalibrationConfig {
+    /// Reads a TOML configuration; relative paths are taken from the file's folder.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = crate::io::read_text(path)?;
+        let mut c: CalibrationConfig = parse_toml(path, &text)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for t in &mut c.targets {
+            if t.data.is_relative() {
+                t.data = base.join(&t.data);
+            }
+        }
+        if let Some(d) = &mut c.packing_dir {
+            if d.is_relative() {
+                *d = base.join(&*d);
+            }
+        }
+        c.validate().map_err(|e| match e {
+            Error::Config { field, message } => Error::input(path, 0, field, message),
+            other => other,
+        })?;
+        Ok(c)
+    }
+
+    /// Checks every setting, then loads and checks every measured curve.
+    pub fn prepare(self) -> Result<Prepared> {
+        self.validate()?;
+        let curves = self.targets.iter().map(|t| read_area_curve(&t.data)).collect::<Result<Vec<_>>>()?;
+        Ok(Prepared { config: self, curves })
+    }
+
+    /// Checks the settings (not the data files).
+    pub fn validate(&self) -> Result<()> {
+        if self.targets.is_empty() {
+            return Err(Error::config("targets", "no measured curve: give --angle A --data FILE (or [[targets]] in the config)"));
+        }
+        for (k, t) in self.targets.iter().enumerate() {
+            validate_angle(&format!("targets[{k}].angle"), t.angle)?;
+            if self.targets[..k].iter().any(|u| u.angle == t.angle) {
+                return Err(Error::config(format!("targets[{k}].angle"), format!("angle {} appears twice", t.angle)));
+            }
+        }
+        self.scene.validate()?;
+        for (name, [lo, hi]) in ["bounds.f_ss", "bounds.f_sb", "bounds.f_sw"].iter().zip(self.bounds.as_array()) {
+            validate_friction(name, lo)?;
+            validate_friction(name, hi)?;
+            if lo > hi {
+                return Err(Error::config(*name, format!("low {lo} is above high {hi} (maximum {MAX_FRICTION})")));
+            }
+        }
+        let s = &self.search;
+        if s.grid_levels.iter().any(|&l| l == 0 || l > 10) {
+            return Err(Error::config("search.grid_levels", "each level count must be 1 to 10"));
+        }
+        if s.batch_size == 0 || s.batch_size > 256 {
+            return Err(Error::config("search.batch_size", "must be 1 to 256"));
+        }
+        if !(s.nelder_mead_tolerance.is_finite() && s.nelder_mead_tolerance > 0.0) {
+            return Err(Error::config("search.nelder_mead_tolerance", "must be positive"));
+        }
+        if s.max_evaluations == 0 {
+            return Err(Error::config("search.max_evaluations", "must be at least 1"));
+        }
+        if !(s.failure_penalty.is_finite() && s.failure_penalty > 1.0) {
+            return Err(Error::config("search.failure_penalty", "must be finite and above 1 (the worst possible mean square of A/A0 is about 1)"));
+        }
+        if self.packing_seeds.is_empty() {
+            return Err(Error::config("packing_seeds", "needs at least one seed"));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,599 @@
+//! Calibration of (f_ss, f_sb, f_sw) against measured A(t)/A0 curves.
+//!
+//! - [`config`]: targets, bounds, search settings, validated before any run;
+//! - [`runner`]: evaluations as pure, hashed jobs; a local parallel pool; the result store;
+//! - [`search`]: grid screening and bounded Nelder-Mead;
+//! - this module: the calibration itself and its report.
+//!
+//! Objective: for each target angle the mean square difference between simulated and
+//! measured A/A0 at the measured times (the simulation is sampled exactly at those times),
+//! summed over the angles; its square root is reported as the RMS. Every candidate starts
+//! from the same packing (common random numbers); the best is then repeated on the other
+//! packing seeds, whose spread is the noise floor.
+//!
+//! Exact early stopping: the running sum of squares only grows as simulated time advances, so
+//! a screening run whose partial objective already exceeds the best of the earlier batches is
+//! stopped and recorded with that lower bound. Thresholds come only from finished batches of
+//! a fixed size, so the record is the same on any machine and after any resume.
+
+pub mod config;
+pub mod runner;
+pub mod search;
+
+use crate::error::{Error, Result};
+use crate::io;
+use crate::packing::{self, Packing};
+use config::{CalibrationConfig, Prepared};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use runner::{Job, RunObserver, RunResult, Runner, Store};
+use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+/// Which stage made an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Grid screening.
+    Grid,
+    /// Nelder-Mead refinement.
+    NelderMead,
+    /// Repeat of the best on another packing seed.
+    Repeat,
+}
+
+/// One evaluated friction set (all targets) on one packing seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Evaluation {
+    /// Order of evaluation, from 1.
+    pub index: usize,
+    /// Stage.
+    pub stage: Stage,
+    /// (f_ss, f_sb, f_sw).
+    pub friction: [f64; 3],
+    /// Packing seed.
+    pub seed: u64,
+    /// Objective: sum over targets of the mean square difference (a lower bound when
+    /// stopped early; the failure penalty when failed).
+    pub objective: f64,
+    /// Mean square difference per target (-).
+    pub per_target: Vec<f64>,
+    /// True when some run blew up.
+    pub failed: bool,
+    /// True when stopped early (objective is a lower bound).
+    pub stopped_early: bool,
+    /// True when every run was found in the store (not re-simulated).
+    pub reused: bool,
+    /// Wall time of its runs (s), as first simulated.
+    pub wall_seconds: f64,
+    /// Steps simulated by its runs.
+    pub steps: u64,
+    /// Failure messages.
+    pub errors: Vec<String>,
+}
+
+/// The noise floor: the best friction set repeated on every packing seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NoiseFloor {
+    /// Seeds.
+    pub seeds: Vec<u64>,
+    /// Objective on each seed.
+    pub objectives: Vec<f64>,
+    /// Mean objective.
+    pub mean: f64,
+    /// Sample standard deviation (0 with one seed).
+    pub std: f64,
+    /// Largest minus smallest: the noise floor used for identifiability.
+    pub spread: f64,
+}
+
+/// How well each coefficient is determined.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Identifiability {
+    /// Complete evaluations (on the common packing) within the noise floor of the best.
+    pub within_noise: usize,
+    /// Range [min, max] of f_ss, f_sb, f_sw among them.
+    pub ranges: [[f64; 2]; 3],
+    /// That range as a fraction of the search range (-).
+    pub relative_ranges: [f64; 3],
+    /// Names of coefficients whose range exceeds a third of the search range.
+    pub poorly_determined: Vec<String>,
+}
+
+/// The best-fit friction set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Best {
+    /// (f_ss, f_sb, f_sw).
+    pub friction: [f64; 3],
+    /// Objective on the common packing.
+    pub objective: f64,
+    /// Its square root: RMS difference of A/A0 (-).
+    pub rms: f64,
+    /// Mean square difference per target.
+    pub per_target: Vec<f64>,
+    /// Mean objective over all packing seeds.
+    pub mean_over_seeds: f64,
+}
+
+/// A measured curve as the report records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetRecord {
+    /// Tilt (degrees).
+    pub angle: f64,
+    /// The data file.
+    pub data: PathBuf,
+    /// SHA-256 of the file's bytes.
+    pub sha256: String,
+    /// Number of measured points.
+    pub points: usize,
+    /// Last measured time (s): the runs end there.
+    pub end_time: f64,
+}
+
+/// `report.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Report {
+    /// flumecal version.
+    pub version: String,
+    /// The measured curves.
+    pub targets: Vec<TargetRecord>,
+    /// The full configuration.
+    pub config: CalibrationConfig,
+    /// Best fit.
+    pub best: Best,
+    /// Noise floor.
+    pub noise_floor: NoiseFloor,
+    /// Identifiability.
+    pub identifiability: Identifiability,
+    /// Derived contact constants at the best friction.
+    pub contact: crate::contact::ContactTable,
+    /// Every evaluation, in order.
+    pub evaluations: Vec<Evaluation>,
+    /// Best objective after each evaluation.
+    pub history: Vec<f64>,
+    /// Evaluations stopped early.
+    pub stopped_early: usize,
+    /// Steps saved by early stopping: those a full run would have taken minus those taken,
+    /// estimated from complete runs of the same target.
+    pub steps_saved_by_early_stopping: u64,
+    /// Evaluations reused from an earlier invocation.
+    pub reused: usize,
+    /// Wall time of this invocation (s).
+    pub wall_seconds: f64,
+}
+
+/// Progress display: one bar for evaluations, one line per run in flight.
+struct Progress {
+    multi: MultiProgress,
+    bar: ProgressBar,
+    lines: Mutex<Vec<Option<ProgressBar>>>,
+    quiet: bool,
+}
+
+impl Progress {
+    fn new(total: u64, quiet: bool) -> Self {
+        let multi = MultiProgress::new();
+        let bar = if quiet { ProgressBar::hidden() } else { multi.add(crate::progress::bar(total, false, "evaluations")) };
+        Progress { multi, bar, lines: Mutex::new(Vec::new()), quiet }
+    }
+}
+
+struct BatchObserver<'a> {
+    progress: &'a Progress,
+    store: &'a Store,
+    labels: Vec<String>,
+}
+
+impl RunObserver for BatchObserver<'_> {
+    fn started(&self, index: usize, _job: &Job) {
+        if self.progress.quiet {
+            return;
+        }
+        let line = self.progress.multi.add(ProgressBar::new_spinner());
+        line.set_style(ProgressStyle::with_template("  running {msg} ({elapsed})").expect("static template"));
+        line.set_message(self.labels[index].clone());
+        line.enable_steady_tick(std::time::Duration::from_millis(500));
+        let mut lines = self.progress.lines.lock().unwrap_or_else(|e| e.into_inner());
+        if lines.len() <= index {
+            lines.resize(index + 1, None);
+        }
+        lines[index] = Some(line);
+    }
+
+    fn finished(&self, index: usize, _job: &Job, result: &RunResult) {
+        // stored as it completes: a kill loses only the runs in flight
+        if let Err(e) = self.store.put(result) {
+            self.progress.bar.println(format!("warning: could not store a result: {e}"));
+        }
+        let mut lines = self.progress.lines.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(Some(line)) = lines.get_mut(index).map(Option::take) {
+            line.finish_and_clear();
+            self.progress.multi.remove(&line);
+        }
+    }
+}
+
+/// A calibration in progress.
+pub struct Calibration<'a> {
+    prepared: Prepared,
+    out: PathBuf,
+    store: Store,
+    runner: &'a dyn Runner,
+    /// packings[seed index][target index]
+    packings: Vec<Vec<(Arc<Packing>, String)>>,
+    evaluations: Vec<Evaluation>,
+    progress: Progress,
+    steps_per_target: Vec<u64>,
+}
+
+/// Runs a whole calibration into `out` and writes `report.json` and the plots.
+pub fn calibrate(config: CalibrationConfig, out: &Path, runner: &dyn Runner, quiet: bool) -> Result<Report> {
+    let prepared = config.prepare()?;
+    let _lock = io::DirLock::acquire(out)?;
+    let wall = Instant::now();
+    let s = &prepared.config.search;
+    let grid_points: usize = s.grid_levels.iter().product();
+    let planned = (grid_points + 4 + s.nelder_mead_iterations as usize * s.nelder_mead_starts + prepared.config.packing_seeds.len()).min(s.max_evaluations);
+    let progress = Progress::new(planned as u64, quiet);
+    let packings = prepare_packings(&prepared, out, &progress)?;
+    let mut c = Calibration {
+        store: Store::open(out)?,
+        steps_per_target: vec![0; prepared.curves.len()],
+        prepared,
+        out: out.to_path_buf(),
+        runner,
+        packings,
+        evaluations: Vec::new(),
+        progress,
+    };
+    c.screen()?;
+    c.refine()?;
+    let noise = c.repeat_best()?;
+    c.progress.bar.finish_and_clear();
+    let report = c.report(noise, wall.elapsed().as_secs_f64())?;
+    Ok(report)
+}
+
+/// The packing of each (seed, target): read from `packing_dir` or `<out>/packings`, else filled.
+fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Vec<Vec<(Arc<Packing>, String)>>> {
+    let cfg = &p.config;
+    let mut all = Vec::new();
+    let dirs: Vec<PathBuf> = cfg.packing_dir.iter().cloned().chain([out.join("packings")]).collect();
+    for &seed in &cfg.packing_seeds {
+        let mut row = Vec::new();
+        for t in &cfg.targets {
+            let scene = scene_for(cfg, t.angle, [0.0; 3]);
+            let name = format!("a{}_s{seed}.csv", t.angle);
+            let found = dirs.iter().map(|d| d.join(&name)).find(|f| f.exists());
+            let packing = match found {
+                Some(f) => packing::read(&f, &scene)?,
+                None => {
+                    progress.bar.set_message(format!("filling packing {name}"));
+                    let (pk, record) = packing::fill(&scene, seed, progress.quiet)?;
+                    packing::write(&out.join("packings").join(&name), &pk, Some(&record))?;
+                    pk
+                }
+            };
+            if packing.len() != scene.sphere_count() {
+                return Err(Error::config("packing_dir", format!("packing {name} has {} spheres where the scene has {}", packing.len(), scene.sphere_count())));
+            }
+            let key = crate::simulate::fingerprint(&(&packing.centres, &packing.diameters));
+            row.push((Arc::new(packing), key));
+        }
+        all.push(row);
+    }
+    Ok(all)
+}
+
+fn scene_for(cfg: &CalibrationConfig, angle: f64, friction: [f64; 3]) -> crate::flume::Scene {
+    let mut s = cfg.scene.clone();
+    s.angle = angle;
+    s.pairs.set_friction(friction);
+    s
+}
+
+/// A short label of a friction set.
+fn label(f: [f64; 3]) -> String {
+    format!("f_ss={:.4} f_sb={:.4} f_sw={:.4}", f[0], f[1], f[2])
+}
+
+impl Calibration<'_> {
+    fn budget_left(&self) -> usize {
+        self.prepared.config.search.max_evaluations.saturating_sub(self.evaluations.len())
+    }
+
+    /// Best complete evaluation on the common packing.
+    fn best(&self) -> Option<&Evaluation> {
+        self.evaluations
+            .iter()
+            .filter(|e| e.stage != Stage::Repeat && !e.stopped_early && !e.failed)
+            .min_by(|a, b| a.objective.total_cmp(&b.objective).then(a.index.cmp(&b.index)))
+    }
+
+    /// Evaluates friction sets on packing seed `seed_index`, stopping runs whose objective
+    /// exceeds `stop_above`.
+    fn evaluate(&mut self, frictions: &[[f64; 3]], seed_index: usize, stop_above: f64, stage: Stage) -> Result<Vec<Evaluation>> {
+        let cfg = &self.prepared.config;
+        let mut jobs = Vec::new();
+        let mut labels = Vec::new();
+        for f in frictions {
+            for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
+                let (packing, key) = &self.packings[seed_index][t];
+                let n = curve.times.len() as f64;
+                jobs.push(Job {
+                    scene: scene_for(cfg, target.angle, *f),
+                    packing: packing.clone(),
+                    packing_key: key.clone(),
+                    times: curve.times.clone(),
+                    measured: curve.ratios.clone(),
+                    stop_above: if cfg.search.early_stopping { stop_above * n } else { f64::INFINITY },
+                });
+                labels.push(format!("{} at {} deg, seed {}", label(*f), target.angle, cfg.packing_seeds[seed_index]));
+            }
+        }
+        let stored: Vec<Option<RunResult>> = jobs.iter().map(|j| self.store.get(&j.key()).filter(|r| r.answers(j))).collect();
+        let todo: Vec<usize> = (0..jobs.len()).filter(|&k| stored[k].is_none()).collect();
+        let todo_jobs: Vec<Job> = todo.iter().map(|&k| jobs[k].clone()).collect();
+        let observer = BatchObserver { progress: &self.progress, store: &self.store, labels: todo.iter().map(|&k| labels[k].clone()).collect() };
+        let fresh = self.runner.run_batch(&todo_jobs, &observer);
+        if io::interrupted() || fresh.iter().any(|r| r.failed.as_deref() == Some("interrupted")) {
+            return Err(Error::Interrupted);
+        }
+        let mut results: Vec<Option<(RunResult, bool)>> = stored.into_iter().map(|r| r.map(|r| (r, true))).collect();
+        for (k, r) in todo.into_iter().zip(fresh) {
+            results[k] = Some((r, false));
+        }
+        let n_targets = cfg.targets.len();
+        let penalty = cfg.search.failure_penalty;
+        let seed = cfg.packing_seeds[seed_index];
+        let mut out = Vec::new();
+        for (fi, f) in frictions.iter().enumerate() {
+            let mut e = Evaluation {
+                index: self.evaluations.len() + 1,
+                stage,
+                friction: *f,
+                seed,
+                objective: 0.0,
+                per_target: Vec::new(),
+                failed: false,
+                stopped_early: false,
+                reused: true,
+                wall_seconds: 0.0,
+                steps: 0,
+                errors: Vec::new(),
+            };
+            for t in 0..n_targets {
+                let (r, reused) = results[fi * n_targets + t].as_ref().expect("every job has a result");
+                let n = self.prepared.curves[t].times.len() as f64;
+                let ms = if r.failed.is_some() { penalty } else { r.partial_sse / n };
+                e.per_target.push(ms);
+                e.failed |= r.failed.is_some();
+                e.stopped_early |= r.stopped_early;
+                e.reused &= *reused;
+                e.wall_seconds += r.wall_seconds;
+                e.steps += r.steps;
+                if let Some(m) = &r.failed {
+                    e.errors.push(m.clone());
+                }
+                if r.complete {
+                    self.steps_per_target[t] = self.steps_per_target[t].max(r.steps);
+                }
+            }
+            e.objective = e.per_target.iter().sum();
+            self.progress.bar.inc(1);
+            self.evaluations.push(e.clone());
+            out.push(e);
+        }
+        if let Some(b) = self.best() {
+            self.progress.bar.set_message(format!("best RMS {:.4} at {}", b.objective.sqrt(), label(b.friction)));
+        }
+        Ok(out)
+    }
+
+    /// Stage 1: the grid, in batches of fixed size, each stopping early against the best of
+    /// the batches before it.
+    fn screen(&mut self) -> Result<()> {
+        let cfg = &self.prepared.config;
+        let points = search::grid(cfg.bounds.as_array(), cfg.search.grid_levels);
+        let batch = cfg.search.batch_size;
+        for chunk in points.chunks(batch) {
+            let n = chunk.len().min(self.budget_left());
+            if n == 0 {
+                break;
+            }
+            let threshold = self.best().map_or(f64::INFINITY, |b| b.objective);
+            self.evaluate(&chunk[..n], 0, threshold, Stage::Grid)?;
+        }
+        Ok(())
+    }
+
+    /// Stage 2: Nelder-Mead from the best distinct grid points.
+    fn refine(&mut self) -> Result<()> {
+        let cfg = self.prepared.config.clone();
+        let mut starts: Vec<Evaluation> = self.evaluations.iter().filter(|e| !e.stopped_early && !e.failed).cloned().collect();
+        starts.sort_by(|a, b| a.objective.total_cmp(&b.objective).then(a.index.cmp(&b.index)));
+        for start in starts.into_iter().take(cfg.search.nelder_mead_starts) {
+            if self.budget_left() < 4 {
+                break; // the initial simplex needs 4 evaluations
+            }
+            let cell = RefCell::new((&mut *self, None::<Error>));
+            let cost = |f: [f64; 3]| -> Option<f64> {
+                let mut guard = cell.borrow_mut();
+                let (calib, err) = &mut *guard;
+                if calib.budget_left() == 0 || err.is_some() {
+                    return None;
+                }
+                // repeated points are answered by the store without simulating
+                match calib.evaluate(&[f], 0, f64::INFINITY, Stage::NelderMead) {
+                    Ok(e) => Some(e[0].objective),
+                    Err(e) => {
+                        *err = Some(e);
+                        None
+                    }
+                }
+            };
+            search::nelder_mead(start.friction, cfg.bounds.as_array(), cfg.search.nelder_mead_iterations, cfg.search.nelder_mead_tolerance, &cost);
+            if let (_, Some(e)) = cell.into_inner() {
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+
+    /// The best on every other packing seed.
+    fn repeat_best(&mut self) -> Result<NoiseFloor> {
+        let best = self.best().cloned().ok_or_else(|| Error::Numerical {
+            time: 0.0,
+            sphere: None,
+            what: "every candidate failed".into(),
+            advice: "check the scene (time step, contact constants) with `flumecal simulate` on one candidate".into(),
+        })?;
+        let seeds = self.prepared.config.packing_seeds.clone();
+        let mut objectives = vec![best.objective];
+        for k in 1..seeds.len() {
+            let e = self.evaluate(&[best.friction], k, f64::INFINITY, Stage::Repeat)?;
+            objectives.push(e[0].objective);
+        }
+        let n = objectives.len() as f64;
+        let mean = objectives.iter().sum::<f64>() / n;
+        let std = if objectives.len() > 1 { (objectives.iter().map(|o| (o - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
+        let spread = objectives.iter().copied().fold(f64::NEG_INFINITY, f64::max) - objectives.iter().copied().fold(f64::INFINITY, f64::min);
+        Ok(NoiseFloor { seeds, objectives, mean, std, spread })
+    }
+
+    fn report(&self, noise: NoiseFloor, wall_seconds: f64) -> Result<Report> {
+        let cfg = &self.prepared.config;
+        let best = self.best().cloned().expect("repeat_best checked there is a best");
+        let bounds = cfg.bounds.as_array();
+        let near: Vec<&Evaluation> = self
+            .evaluations
+            .iter()
+            .filter(|e| e.stage != Stage::Repeat && !e.stopped_early && !e.failed && e.objective <= best.objective + noise.spread)
+            .collect();
+        let mut ranges = [[f64::INFINITY, f64::NEG_INFINITY]; 3];
+        for e in &near {
+            for k in 0..3 {
+                ranges[k][0] = ranges[k][0].min(e.friction[k]);
+                ranges[k][1] = ranges[k][1].max(e.friction[k]);
+            }
+        }
+        let relative = [0, 1, 2].map(|k| {
+            let width = bounds[k][1] - bounds[k][0];
+            if width > 0.0 { (ranges[k][1] - ranges[k][0]) / width } else { 0.0 }
+        });
+        let names = ["f_ss", "f_sb", "f_sw"];
+        let poorly = (0..3).filter(|&k| relative[k] > 1.0 / 3.0).map(|k| names[k].to_string()).collect();
+        let mut history = Vec::new();
+        let mut running = f64::INFINITY;
+        for e in &self.evaluations {
+            if e.stage != Stage::Repeat && !e.stopped_early && !e.failed {
+                running = running.min(e.objective);
+            }
+            history.push(running);
+        }
+        let saved: u64 = self
+            .evaluations
+            .iter()
+            .filter(|e| e.stopped_early)
+            .map(|e| self.steps_per_target.iter().sum::<u64>().saturating_sub(e.steps))
+            .sum();
+        let targets = cfg
+            .targets
+            .iter()
+            .zip(&self.prepared.curves)
+            .map(|(t, c)| {
+                let bytes = std::fs::read(&t.data).map_err(|e| Error::io(&t.data, e))?;
+                Ok(TargetRecord { angle: t.angle, data: t.data.clone(), sha256: sha256_hex(&bytes), points: c.times.len(), end_time: c.end_time() })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let report = Report {
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            targets,
+            config: cfg.clone(),
+            best: Best { friction: best.friction, objective: best.objective, rms: best.objective.sqrt(), per_target: best.per_target.clone(), mean_over_seeds: noise.mean },
+            identifiability: Identifiability { within_noise: near.len(), ranges, relative_ranges: relative, poorly_determined: poorly },
+            noise_floor: noise,
+            contact: scene_for(cfg, cfg.targets[0].angle, best.friction).contact_table(),
+            stopped_early: self.evaluations.iter().filter(|e| e.stopped_early).count(),
+            steps_saved_by_early_stopping: saved,
+            reused: self.evaluations.iter().filter(|e| e.reused).count(),
+            evaluations: self.evaluations.clone(),
+            history,
+            wall_seconds,
+        };
+        io::write_json(&self.out.join("report.json"), &report)?;
+        self.plots(&report)?;
+        Ok(report)
+    }
+
+    /// best.svg per target (best against measured, band over the seeds) and objective.svg.
+    fn plots(&self, report: &Report) -> Result<()> {
+        let cfg = &self.prepared.config;
+        for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
+            let mut curves: Vec<Vec<f64>> = Vec::new();
+            for k in 0..cfg.packing_seeds.len() {
+                let (packing, key) = &self.packings[k][t];
+                let job = Job {
+                    scene: scene_for(cfg, target.angle, report.best.friction),
+                    packing: packing.clone(),
+                    packing_key: key.clone(),
+                    times: curve.times.clone(),
+                    measured: curve.ratios.clone(),
+                    stop_above: f64::INFINITY,
+                };
+                if let Some(r) = self.store.get(&job.key()).filter(|r| r.complete) {
+                    curves.push(r.simulated);
+                }
+            }
+            let Some(first) = curves.first() else { continue };
+            let sim: Vec<(f64, f64)> = curve.times.iter().copied().zip(first.iter().copied()).collect();
+            let band: Vec<(f64, f64, f64)> = (0..curve.times.len())
+                .map(|i| {
+                    let v = curves.iter().map(|c| c[i]);
+                    (curve.times[i], v.clone().fold(f64::INFINITY, f64::min), v.fold(f64::NEG_INFINITY, f64::max))
+                })
+                .collect();
+            let name = if cfg.targets.len() == 1 { "best.svg".to_string() } else { format!("best_a{}.svg", target.angle) };
+            crate::plot::plot_area(
+                &self.out.join(name),
+                &sim,
+                Some(&curve.points()),
+                Some(&band),
+                &format!("{} deg: best fit {} (band: {} packing seeds)", target.angle, label(report.best.friction), curves.len()),
+            )?;
+        }
+        let values: Vec<f64> = report.evaluations.iter().map(|e| e.objective).collect();
+        crate::plot::plot_objective(&self.out.join("objective.svg"), &values)
+    }
+}
+
+/// Hex SHA-256 of bytes.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A human summary of a report.
+pub fn summary_text(r: &Report) -> String {
+    let f = r.best.friction;
+    let mut s = format!(
+        "best friction: f_ss = {:.4}, f_sb = {:.4}, f_sw = {:.4}\nRMS of A/A0: {:.5} (objective {:.3e}); mean over {} packing seeds {:.3e}\nnoise floor (spread over seeds): {:.3e} (std {:.3e})\n",
+        f[0], f[1], f[2], r.best.rms, r.best.objective, r.noise_floor.seeds.len(), r.noise_floor.mean, r.noise_floor.spread, r.noise_floor.std
+    );
+    let names = ["f_ss", "f_sb", "f_sw"];
+    s += &format!("within the noise floor of the best: {} evaluations\n", r.identifiability.within_noise);
+    for k in 0..3 {
+        let [lo, hi] = r.identifiability.ranges[k];
+        s += &format!("  {}: {:.4} .. {:.4} ({:.0} % of the search range)\n", names[k], lo, hi, 100.0 * r.identifiability.relative_ranges[k]);
+    }
+    if !r.identifiability.poorly_determined.is_empty() {
+        s += &format!("poorly determined: {}\n", r.identifiability.poorly_determined.join(", "));
+    }
+    s += &format!(
+        "{} evaluations ({} reused, {} stopped early saving about {} steps) in {:.1} s\n",
+        r.evaluations.len(), r.reused, r.stopped_early, r.steps_saved_by_early_stopping, r.wall_seconds
+    );
+    s
+}

@@ -1,0 +1,197 @@
+//! Evaluations and the runner that executes them.
+//!
+//! A [`Job`] is one shortened DEM run: a pure function of (scene with its friction, packing,
+//! sample times) identified by a hash of them, [`Job::key`]. Its [`RunResult`] is a file
+//! `<out>/evaluations/<key>.json`, written atomically when the run ends, so a killed
+//! calibration loses only the runs in flight and a rerun reuses every finished one.
+//!
+//! The search hands batches of jobs to a [`Runner`]; [`LocalPool`] runs them in parallel on
+//! this machine (one DEM run per worker). A cluster back end implements the same trait.
+
+use crate::error::{Error, Result};
+use crate::flume::Scene;
+use crate::io;
+use crate::packing::Packing;
+use crate::simulate::{self, AreaProbe, Flow};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// One shortened DEM run of a candidate friction set at one angle.
+#[derive(Debug, Clone)]
+pub struct Job {
+    /// The scene (angle, friction and all).
+    pub scene: Scene,
+    /// The packing it starts from.
+    pub packing: Arc<Packing>,
+    /// Fingerprint of the packing (part of the key).
+    pub packing_key: String,
+    /// Times at which A/A0 is sampled: the measured times (s); the run ends at the last.
+    pub times: Vec<f64>,
+    /// The measured A/A0 at those times, for early stopping.
+    pub measured: Vec<f64>,
+    /// Stop once the running sum of squared differences exceeds this (infinity: never).
+    pub stop_above: f64,
+}
+
+impl Job {
+    /// The identity of the run: a hash of scene, packing and sample times.
+    pub fn key(&self) -> String {
+        simulate::fingerprint(&(&self.scene, &self.packing_key, &self.times))[..24].to_string()
+    }
+}
+
+/// What a run gave.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    /// [`Job::key`].
+    pub key: String,
+    /// Simulated A/A0 at the job's times, as far as the run got.
+    pub simulated: Vec<f64>,
+    /// Sum of squared differences to the measured values over those times.
+    pub partial_sse: f64,
+    /// True when the run reached the last time.
+    pub complete: bool,
+    /// True when stopped early because it could no longer win.
+    pub stopped_early: bool,
+    /// The failure message of a run that blew up.
+    pub failed: Option<String>,
+    /// Wall time (s).
+    pub wall_seconds: f64,
+    /// Steps simulated.
+    pub steps: u64,
+}
+
+impl RunResult {
+    /// True when this stored result settles `job`: complete, failed, or stopped early with a
+    /// lower bound that already exceeds the job's stopping threshold.
+    pub fn answers(&self, job: &Job) -> bool {
+        self.complete || self.failed.is_some() || (self.stopped_early && self.partial_sse > job.stop_above)
+    }
+}
+
+/// Runs one job (the pure function behind every evaluation).
+pub fn execute(job: &Job) -> RunResult {
+    let wall = Instant::now();
+    let mut simulated = Vec::with_capacity(job.times.len());
+    let mut sse = 0.0;
+    let mut stopped = false;
+    let mut steps = 0;
+    let outcome = (|| -> Result<()> {
+        let mut sim = simulate::start(&job.scene, &job.packing)?;
+        let mut probe = AreaProbe::new(&job.scene, &sim);
+        let r = simulate::drive(&mut sim, &job.times, |sim, _| {
+            let s = probe.sample(sim);
+            let k = simulated.len();
+            sse += (s.area_ratio - job.measured[k]).powi(2);
+            simulated.push(s.area_ratio);
+            if sse > job.stop_above {
+                stopped = simulated.len() < job.times.len();
+                return Ok(Flow::Stop);
+            }
+            Ok(Flow::Continue)
+        });
+        steps = sim.steps;
+        r.map(|_| ())
+    })();
+    let failed = match outcome {
+        Ok(()) => None,
+        Err(Error::Interrupted) => Some("interrupted".to_string()),
+        Err(e) => Some(e.to_string()),
+    };
+    RunResult {
+        key: job.key(),
+        complete: failed.is_none() && simulated.len() == job.times.len(),
+        stopped_early: stopped && failed.is_none(),
+        simulated,
+        partial_sse: sse,
+        failed,
+        wall_seconds: wall.elapsed().as_secs_f64(),
+        steps,
+    }
+}
+
+/// Told when each job of a batch starts and ends (progress display, storing results).
+pub trait RunObserver: Sync {
+    /// Job `index` of the batch started.
+    fn started(&self, index: usize, job: &Job);
+    /// Job `index` of the batch finished with `result`.
+    fn finished(&self, index: usize, job: &Job, result: &RunResult);
+}
+
+/// Executes batches of jobs.
+pub trait Runner: Sync {
+    /// Runs every job (in any order, in parallel if it can) and returns their results in the
+    /// jobs' order, telling `observer` as each starts and finishes.
+    fn run_batch(&self, jobs: &[Job], observer: &dyn RunObserver) -> Vec<RunResult>;
+}
+
+/// A local parallel pool: one DEM run per worker thread.
+#[derive(Debug)]
+pub struct LocalPool {
+    pool: rayon::ThreadPool,
+}
+
+impl LocalPool {
+    /// A pool of `workers` threads (0 = one per core).
+    pub fn new(workers: usize) -> Result<Self> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(workers)
+            .build()
+            .map_err(|e| Error::config("search.workers", e.to_string()))?;
+        Ok(LocalPool { pool })
+    }
+}
+
+impl Runner for LocalPool {
+    fn run_batch(&self, jobs: &[Job], observer: &dyn RunObserver) -> Vec<RunResult> {
+        use rayon::prelude::*;
+        self.pool.install(|| {
+            jobs.par_iter()
+                .enumerate()
+                .with_max_len(1)
+                .map(|(index, job)| {
+                    observer.started(index, job);
+                    // each run on one thread: runs are the unit of parallelism here
+                    let single = rayon::ThreadPoolBuilder::new().num_threads(1).build();
+                    let r = match single {
+                        Ok(p) => p.install(|| execute(job)),
+                        Err(_) => execute(job),
+                    };
+                    observer.finished(index, job, &r);
+                    r
+                })
+                .collect()
+        })
+    }
+}
+
+/// The folder of stored results.
+#[derive(Debug, Clone)]
+pub struct Store {
+    dir: PathBuf,
+}
+
+impl Store {
+    /// The store in `<out>/evaluations`.
+    pub fn open(out: &Path) -> Result<Self> {
+        let dir = out.join("evaluations");
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        Ok(Store { dir })
+    }
+
+    /// The stored result of `key`, if any (an unreadable file counts as absent).
+    pub fn get(&self, key: &str) -> Option<RunResult> {
+        let text = std::fs::read_to_string(self.dir.join(format!("{key}.json"))).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    /// Stores a result atomically. Interrupted runs are not stored.
+    pub fn put(&self, r: &RunResult) -> Result<()> {
+        if r.failed.as_deref() == Some("interrupted") {
+            return Ok(());
+        }
+        io::write_json(&self.dir.join(format!("{}.json", r.key)), r)
+    }
+}

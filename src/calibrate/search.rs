@@ -1,0 +1,157 @@
+//! The search strategies: grid screening and bounded Nelder-Mead refinement (argmin).
+
+use argmin::core::{CostFunction, Error as ArgminError, Executor, State};
+use argmin::solver::neldermead::NelderMead;
+
+/// Grid points: `levels[k]` evenly spaced values over `bounds[k]` (the middle when 1).
+pub fn grid(bounds: [[f64; 2]; 3], levels: [usize; 3]) -> Vec<[f64; 3]> {
+    let axis = |k: usize| -> Vec<f64> {
+        let [lo, hi] = bounds[k];
+        match levels[k] {
+            0 | 1 => vec![0.5 * (lo + hi)],
+            n => (0..n).map(|i| lo + (hi - lo) * i as f64 / (n - 1) as f64).collect(),
+        }
+    };
+    let (a, b, c) = (axis(0), axis(1), axis(2));
+    let mut out = Vec::with_capacity(a.len() * b.len() * c.len());
+    for &x in &a {
+        for &y in &b {
+            for &z in &c {
+                out.push([x, y, z]);
+            }
+        }
+    }
+    out
+}
+
+/// Maps an unconstrained value onto [lo, hi] with a logistic function (bounds by
+/// transformation: Nelder-Mead itself has none).
+pub fn to_bounded(u: f64, [lo, hi]: [f64; 2]) -> f64 {
+    lo + (hi - lo) / (1.0 + (-u).exp())
+}
+
+/// Inverse of [`to_bounded`], with the fraction kept within [0.05, 0.95] so that points on
+/// a bound map to finite values.
+pub fn to_unbounded(x: f64, [lo, hi]: [f64; 2]) -> f64 {
+    if hi <= lo {
+        return 0.0;
+    }
+    let f = ((x - lo) / (hi - lo)).clamp(0.05, 0.95);
+    (f / (1.0 - f)).ln()
+}
+
+/// Maps an unconstrained point to bounded friction coefficients.
+pub fn point(u: &[f64], bounds: [[f64; 2]; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|k| to_bounded(u[k], bounds[k]))
+}
+
+/// Step of the initial simplex in unconstrained coordinates (about a fifth of the range at
+/// the middle).
+pub const SIMPLEX_STEP: f64 = 0.8;
+
+struct Problem<'a> {
+    cost: &'a dyn Fn([f64; 3]) -> Option<f64>,
+    bounds: [[f64; 2]; 3],
+}
+
+impl CostFunction for Problem<'_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+
+    fn cost(&self, u: &Vec<f64>) -> Result<f64, ArgminError> {
+        // `None` ends the search (evaluation budget spent or interrupted); argmin stops on the
+        // error. Failed runs come back as a finite penalty, never NaN or infinity, which
+        // argmin's Nelder-Mead cannot handle.
+        (self.cost)(point(u, self.bounds)).ok_or_else(|| ArgminError::msg("evaluation budget spent"))
+    }
+}
+
+/// Bounded Nelder-Mead from `start`; `cost` returns `None` to stop. Returns the number of
+/// iterations run. The caller records every evaluation itself (so the result of the run
+/// is read from its records, also when the run is cut short).
+pub fn nelder_mead(
+    start: [f64; 3],
+    bounds: [[f64; 2]; 3],
+    iterations: u64,
+    tolerance: f64,
+    cost: &dyn Fn([f64; 3]) -> Option<f64>,
+) -> u64 {
+    let u0: Vec<f64> = (0..3).map(|k| to_unbounded(start[k], bounds[k])).collect();
+    let mut simplex = vec![u0.clone()];
+    for k in 0..3 {
+        let mut v = u0.clone();
+        v[k] += if u0[k] > 0.0 { -SIMPLEX_STEP } else { SIMPLEX_STEP };
+        simplex.push(v);
+    }
+    let Ok(solver) = NelderMead::new(simplex).with_sd_tolerance(tolerance) else {
+        return 0;
+    };
+    let problem = Problem { cost, bounds };
+    match Executor::new(problem, solver).configure(|s| s.max_iters(iterations)).run() {
+        Ok(r) => r.state().get_iter(),
+        Err(_) => 0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_covers_bounds() {
+        let g = grid([[0.1, 0.5], [0.2, 0.2], [0.0, 0.3]], [3, 1, 2]);
+        assert_eq!(g.len(), 6);
+        assert_eq!(g[0], [0.1, 0.2, 0.0]);
+        assert_eq!(g[5], [0.5, 0.2, 0.3]);
+    }
+
+    #[test]
+    fn transformation_round_trips_inside_and_stays_in_bounds() {
+        let b = [0.1, 0.5];
+        for x in [0.15, 0.3, 0.45] {
+            assert!((to_bounded(to_unbounded(x, b), b) - x).abs() < 1e-12);
+        }
+        for u in [-50.0, -1.0, 0.0, 3.0, 50.0] {
+            let x = to_bounded(u, b);
+            assert!((0.1..=0.5).contains(&x));
+        }
+    }
+
+    #[test]
+    fn nelder_mead_finds_the_minimum_of_a_bowl_inside_bounds() {
+        let target = [0.31, 0.22, 0.12];
+        let calls = std::cell::Cell::new(0);
+        let cost = |f: [f64; 3]| {
+            calls.set(calls.get() + 1);
+            Some((0..3).map(|k| (f[k] - target[k]).powi(2)).sum::<f64>())
+        };
+        let bounds = [[0.1, 0.5], [0.1, 0.5], [0.0, 0.3]];
+        nelder_mead([0.2, 0.4, 0.2], bounds, 200, 1e-14, &cost);
+        assert!(calls.get() > 10);
+        // the bowl's minimum is found to 1e-3 in each coefficient
+        let mut best = (f64::INFINITY, [0.0; 3]);
+        let record = |f: [f64; 3]| {
+            let c = cost(f).unwrap();
+            if c < best.0 {
+                best = (c, f);
+            }
+            Some(c)
+        };
+        let record = std::cell::RefCell::new(record);
+        nelder_mead([0.2, 0.4, 0.2], bounds, 200, 1e-14, &|f| (record.borrow_mut())(f));
+        for k in 0..3 {
+            assert!((best.1[k] - target[k]).abs() < 1e-3, "{:?}", best.1);
+        }
+    }
+
+    #[test]
+    fn stopping_cost_ends_the_search_without_panic() {
+        let n = std::cell::Cell::new(0);
+        let cost = |_f: [f64; 3]| {
+            n.set(n.get() + 1);
+            (n.get() < 6).then_some(1.0)
+        };
+        nelder_mead([0.2, 0.2, 0.2], [[0.1, 0.5]; 3], 100, 1e-9, &cost);
+        assert_eq!(n.get(), 6);
+    }
+}
