@@ -337,6 +337,7 @@ pub fn fill(scene: &Scene, seed: u64, quiet: bool) -> Result<(Packing, PackingRe
     let total = scene.settle.max_time * 1.3;
     let bar = crate::progress::bar((total * 1000.0) as u64, quiet, "settling (ms)");
     settle(&mut sim, scene.settle.rest_speed, scene.settle.max_time, 0.05, &bar)?;
+    let first_settle = sim.time;
     // level: keep the `count` lowest spheres
     let mut order: Vec<usize> = (0..sim.len()).collect();
     order.sort_by(|&a, &b| sim.particles.position[a][1].total_cmp(&sim.particles.position[b][1]).then(a.cmp(&b)));
@@ -371,7 +372,7 @@ pub fn fill(scene: &Scene, seed: u64, quiet: bool) -> Result<(Packing, PackingRe
         seed,
         scene: scene.clone(),
         poured,
-        settle_time: sim.time,
+        settle_time: first_settle + sim.time,
         final_mean_speed: mean,
         surface_height,
         version: env!("CARGO_PKG_VERSION").to_string(),

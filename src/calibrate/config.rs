@@ -72,6 +72,8 @@ pub struct Search {
     pub early_stopping: bool,
     /// Objective given to a failed run (a large finite penalty).
     pub failure_penalty: f64,
+    /// Use only measured points up to this time (s); `None` uses the whole curve.
+    pub window_end: Option<f64>,
 }
 
 impl Default for Search {
@@ -86,6 +88,7 @@ impl Default for Search {
             max_evaluations: 80,
             early_stopping: true,
             failure_penalty: 10.0,
+            window_end: None,
         }
     }
 }
@@ -157,7 +160,17 @@ impl CalibrationConfig {
     /// Checks every setting, then loads and checks every measured curve.
     pub fn prepare(self) -> Result<Prepared> {
         self.validate()?;
-        let curves = self.targets.iter().map(|t| read_area_curve(&t.data)).collect::<Result<Vec<_>>>()?;
+        let mut curves = self.targets.iter().map(|t| read_area_curve(&t.data)).collect::<Result<Vec<_>>>()?;
+        if let Some(end) = self.search.window_end {
+            for c in &mut curves {
+                let keep = c.times.partition_point(|&t| t <= end + 1e-12);
+                c.times.truncate(keep);
+                c.ratios.truncate(keep);
+                if c.times.len() < crate::measure::curve::MIN_POINTS {
+                    return Err(Error::config("search.window_end", format!("{end} s leaves fewer than {} points of {}", crate::measure::curve::MIN_POINTS, c.file.display())));
+                }
+            }
+        }
         Ok(Prepared { config: self, curves })
     }
 
@@ -195,6 +208,14 @@ impl CalibrationConfig {
         }
         if !(s.failure_penalty.is_finite() && s.failure_penalty > 1.0) {
             return Err(Error::config("search.failure_penalty", "must be finite and above 1 (the worst possible mean square of A/A0 is about 1)"));
+        }
+        if let Some(end) = s.window_end {
+            if !(end.is_finite() && end > 0.0) {
+                return Err(Error::config("search.window_end", "must be a positive time in seconds"));
+            }
+        }
+        if s.max_evaluations < self.packing_seeds.len() {
+            return Err(Error::config("search.max_evaluations", "must leave room for the repeats on every packing seed"));
         }
         if self.packing_seeds.is_empty() {
             return Err(Error::config("packing_seeds", "needs at least one seed"));

@@ -300,8 +300,12 @@ fn label(f: [f64; 3]) -> String {
 }
 
 impl Calibration<'_> {
+    /// Evaluations left to screening and refinement (the repeats on the other packing seeds
+    /// are reserved).
     fn budget_left(&self) -> usize {
-        self.prepared.config.search.max_evaluations.saturating_sub(self.evaluations.len())
+        let cfg = &self.prepared.config;
+        let reserved = cfg.packing_seeds.len() - 1;
+        cfg.search.max_evaluations.saturating_sub(reserved + self.evaluations.len())
     }
 
     /// Best complete evaluation on the common packing.
