@@ -319,6 +319,13 @@ impl Calibration<'_> {
     /// Evaluates friction sets on packing seed `seed_index`, stopping runs whose objective
     /// exceeds `stop_above`.
     fn evaluate(&mut self, frictions: &[[f64; 3]], seed_index: usize, stop_above: f64, stage: Stage) -> Result<Vec<Evaluation>> {
+        // a point Nelder-Mead revisits is answered by its earlier record, not counted again
+        if let [f] = frictions {
+            let seed = self.prepared.config.packing_seeds[seed_index];
+            if let Some(e) = self.evaluations.iter().find(|e| e.friction == *f && e.seed == seed && !e.stopped_early) {
+                return Ok(vec![e.clone()]);
+            }
+        }
         let cfg = &self.prepared.config;
         let mut jobs = Vec::new();
         let mut labels = Vec::new();
