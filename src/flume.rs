@@ -195,6 +195,8 @@ pub struct Scene {
     pub gate: Gate,
     /// Settling of a fresh packing.
     pub settle: Settle,
+    /// Largest sphere overlap tolerated, as a fraction of D, before a run stops as failed (-).
+    pub max_overlap: f64,
 }
 
 impl Default for Scene {
@@ -210,6 +212,7 @@ impl Default for Scene {
             time_step: None,
             gate: Gate::default(),
             settle: Settle::default(),
+            max_overlap: 0.05,
         }
     }
 }
@@ -283,6 +286,9 @@ impl Scene {
                     format!("{dt} s is more than a fifth of the shortest contact duration {tau:.3e} s; use at most {:.3e} s", tau / 5.0),
                 ));
             }
+        }
+        if !(self.max_overlap > 0.0 && self.max_overlap <= 0.5) {
+            return Err(Error::config("max_overlap", "must lie in (0, 0.5] (a fraction of the diameter)"));
         }
         if let Some(v) = self.gate.lift_speed {
             positive("gate.lift_speed", v, "m/s")?;
@@ -365,6 +371,7 @@ impl Scene {
                 [-margin, -margin, -margin],
                 [self.flume_end(), 4.0 * r.height, r.width + margin],
             ]),
+            max_overlap_fraction: self.max_overlap,
             ..Default::default()
         }
     }

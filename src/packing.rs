@@ -173,7 +173,12 @@ pub fn write(path: &Path, packing: &Packing, record: Option<&PackingRecord>) -> 
 
 /// Reads a packing CSV (`x,y,z,d`, m) and checks it against `scene`'s reservoir.
 pub fn read(path: &Path, scene: &Scene) -> Result<Packing> {
-    let table = io::read_table(path, &PACKING_COLUMNS, &["id"])?;
+    parse(path, &io::read_text(path)?, scene)
+}
+
+/// Parses packing CSV text (see [`read`]); `path` names the source in errors.
+pub fn parse(path: &Path, text: &str, scene: &Scene) -> Result<Packing> {
+    let table = io::parse_table(path, text, &PACKING_COLUMNS, &["id"])?;
     let col = |name: &str| table.column(name).expect("required column");
     let (x, y, z, d) = (col("x"), col("y"), col("z"), col("d"));
     let mut packing = Packing::default();
