@@ -153,12 +153,10 @@ impl Runner for LocalPool {
                 .with_max_len(1)
                 .map(|(index, job)| {
                     observer.started(index, job);
-                    // each run on one thread: runs are the unit of parallelism here
-                    let single = rayon::ThreadPoolBuilder::new().num_threads(1).build();
-                    let r = match single {
-                        Ok(p) => p.install(|| execute(job)),
-                        Err(_) => execute(job),
-                    };
+                    // runs are the unit of parallelism; a run's own parallel passes use the
+                    // workers left idle (fewer jobs than workers), and its numbers do not
+                    // depend on how many threads it gets
+                    let r = execute(job);
                     observer.finished(index, job, &r);
                     r
                 })
