@@ -86,5 +86,8 @@ fn main() {
     let one = time(&sim, 1, steps);
     let two = time(&sim, 2, steps);
     println!("engine/dense-shear  1 thread : {one:.3e} particle-steps/s");
-    println!("engine/dense-shear  2 threads: {two:.3e} particle-steps/s  (x{:.2})", two / one);
+    println!(
+        "engine/dense-shear  2 threads: {two:.3e} particle-steps/s  (x{:.2})",
+        two / one
+    );
 }

@@ -87,6 +87,15 @@ pub struct Simulation {
     grid: Grid,
     #[serde(skip)]
     pair_out: Vec<ContactForce>,
+    /// 1 where the pair touched at the last force evaluation (its `pair_out` slot is valid).
+    #[serde(skip)]
+    pair_touch: Vec<u8>,
+    /// Mass of each slot (kg), 1 / inv_mass, refreshed at every rebuild.
+    #[serde(skip)]
+    mass: Vec<f64>,
+    /// Set by the kick/drift pass when the list must be rebuilt.
+    #[serde(skip)]
+    rebuild_due: bool,
     #[serde(skip)]
     ready: bool,
 }
@@ -124,6 +133,9 @@ impl Simulation {
             energy_ceiling: None,
             grid: Grid::default(),
             pair_out: Vec::new(),
+            pair_touch: Vec::new(),
+            mass: Vec::new(),
+            rebuild_due: false,
             ready: false,
         })
     }
@@ -165,11 +177,11 @@ impl Simulation {
                 self.energy_ceiling = Some(self.energy_bound());
             }
         }
-        kick_drift(&mut self.particles, dt);
+        self.kick_drift(dt);
         for w in &mut self.walls {
             w.advance(dt);
         }
-        if self.needs_rebuild() {
+        if self.rebuild_due {
             self.rebuild();
         }
         self.compute_forces(true);
@@ -179,20 +191,6 @@ impl Simulation {
             self.check_health()?;
         }
         Ok(())
-    }
-
-    fn needs_rebuild(&self) -> bool {
-        if self.neighbors.needs_rebuild(&self.particles) {
-            return true;
-        }
-        match self.settings.keep_region {
-            Some([lo, hi]) => self
-                .particles
-                .position
-                .iter()
-                .any(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a])),
-            None => false,
-        }
     }
 
     /// Removes spheres outside the keep region, sorts the rest in cell order, rebuilds the list.
@@ -235,6 +233,10 @@ impl Simulation {
         }
         self.neighbors
             .rebuild(&self.particles, &ids_before_sort, &mut self.grid);
+        self.mass.clear();
+        self.mass
+            .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
+        self.rebuild_due = false;
     }
 
     /// After removal, pair slots refer to old slots: rewrite the pair list to the new slots
@@ -265,74 +267,126 @@ impl Simulation {
     /// Pair forces into per-pair slots, then per-sphere sums, walls, gravity, (half kick).
     fn compute_forces(&mut self, kick: bool) {
         let dt = self.settings.time_step;
+        let serial = rayon::current_num_threads() == 1;
         let nl = &mut self.neighbors;
-        self.pair_out
-            .resize(nl.pairs.len(), ContactForce::default());
+        let n_pairs = nl.pairs.len();
+        if self.pair_out.len() < n_pairs {
+            self.pair_out.resize(n_pairs, ContactForce::default());
+        }
+        self.pair_touch.resize(n_pairs, 0);
         let params = *self.contact.get(PairKind::SphereSphere);
         let p = &self.particles;
         let pairs = &nl.pairs;
-        nl.shear
-            .par_chunks_mut(CHUNK)
-            .zip(self.pair_out.par_chunks_mut(CHUNK))
-            .enumerate()
-            .for_each(|(c, (shear, out))| {
-                pair_chunk(p, &pairs[c * CHUNK..], shear, out, &params, dt);
-            });
+        let out = &mut self.pair_out[..n_pairs];
+        if serial {
+            pair_chunk(
+                p,
+                pairs,
+                &mut nl.shear,
+                out,
+                &mut self.pair_touch,
+                &params,
+                dt,
+            );
+        } else {
+            nl.shear
+                .par_chunks_mut(CHUNK)
+                .zip(out.par_chunks_mut(CHUNK))
+                .zip(self.pair_touch.par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(c, ((shear, out), touch))| {
+                    pair_chunk(p, &pairs[c * CHUNK..], shear, out, touch, &params, dt);
+                });
+        }
 
         let n_walls = self.walls.len().max(1);
-        let walls = &self.walls;
-        let contact = &self.contact;
-        let gravity = self.settings.gravity;
-        let start = &nl.start;
-        let entries = &nl.entries;
-        let pair_out = &self.pair_out;
-        let position = &self.particles.position;
-        let radius = &self.particles.radius;
-        let inv_mass = &self.particles.inv_mass;
-        let inv_inertia = &self.particles.inv_inertia;
-        let half = if kick { 0.5 * dt } else { 0.0 };
-        self.particles
-            .force
-            .par_chunks_mut(CHUNK)
-            .zip(self.particles.torque.par_chunks_mut(CHUNK))
-            .zip(self.particles.velocity.par_chunks_mut(CHUNK))
-            .zip(self.particles.spin.par_chunks_mut(CHUNK))
-            .zip(self.wall_shear.par_chunks_mut(CHUNK * n_walls))
-            .enumerate()
-            .for_each(|(c, ((((force, torque), velocity), spin), wall_shear))| {
-                for k in 0..force.len() {
-                    let slot = c * CHUNK + k;
-                    let mut f = scale(gravity, 1.0 / inv_mass[slot]);
-                    let mut t = [0.0; 3];
-                    for &e in &entries[start[slot] as usize..start[slot + 1] as usize] {
-                        let out = &pair_out[(e >> 1) as usize];
-                        if e & 1 == 0 {
-                            f = add(f, out.force);
-                            t = add(t, out.torque_first);
-                        } else {
-                            f = sub(f, out.force);
-                            t = add(t, out.torque_second);
-                        }
-                    }
-                    for (w, wall) in walls.iter().enumerate() {
-                        let shear = &mut wall_shear[k * n_walls + w];
-                        let Some(touch) =
-                            wall_contact(wall, position[slot], radius[slot], velocity[k], spin[k])
-                        else {
-                            *shear = [0.0; 3];
-                            continue;
-                        };
-                        let out = contact_force(&touch, contact.get(wall.kind), shear, dt);
-                        f = add(f, out.force);
-                        t = add(t, out.torque_first);
-                    }
-                    // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
-                    velocity[k] = add(velocity[k], scale(sub(f, force[k]), half * inv_mass[slot]));
-                    spin[k] = add(spin[k], scale(sub(t, torque[k]), half * inv_inertia[slot]));
-                    force[k] = f;
-                    torque[k] = t;
-                }
-            });
+        let Particles {
+            position,
+            radius,
+            inv_mass,
+            inv_inertia,
+            force,
+            torque,
+            velocity,
+            spin,
+            ..
+        } = &mut self.particles;
+        let ctx = Gather {
+            walls: &self.walls,
+            contact: &self.contact,
+            gravity: self.settings.gravity,
+            start: &nl.start,
+            entries: &nl.entries,
+            pair_out: &self.pair_out,
+            pair_touch: &self.pair_touch,
+            position,
+            radius,
+            mass: &self.mass,
+            inv_mass,
+            inv_inertia,
+            half: if kick { 0.5 * dt } else { 0.0 },
+            dt,
+            n_walls,
+        };
+        if serial {
+            ctx.chunk(0, force, torque, velocity, spin, &mut self.wall_shear);
+        } else {
+            force
+                .par_chunks_mut(CHUNK)
+                .zip(torque.par_chunks_mut(CHUNK))
+                .zip(velocity.par_chunks_mut(CHUNK))
+                .zip(spin.par_chunks_mut(CHUNK))
+                .zip(self.wall_shear.par_chunks_mut(CHUNK * n_walls))
+                .enumerate()
+                .for_each(|(c, ((((force, torque), velocity), spin), wall_shear))| {
+                    ctx.chunk(c * CHUNK, force, torque, velocity, spin, wall_shear);
+                });
+        }
+    }
+
+    /// First half of velocity Verlet, x += dt (v + dt/2 F/m), leaving in `velocity` (and `spin`)
+    /// the prediction v + dt F/m of the end-of-step velocity that the velocity-dependent forces
+    /// (dashpots, tangential spring) use; [`Simulation::compute_forces`] corrects it with the new
+    /// force to the velocity-Verlet value v + dt/2 (F_old + F_new)/m.
+    ///
+    /// Evaluating the dashpots at the half-step velocity instead would lag them by dt/2 and bias
+    /// the restitution by about 0.5 % at dt = tau/50.
+    ///
+    /// Also decides whether the list must be rebuilt (some sphere moved more than half the skin
+    /// or left the keep region): an OR over spheres, so independent of the thread count.
+    fn kick_drift(&mut self, dt: f64) {
+        let p = &mut self.particles;
+        let reference = &self.neighbors.reference;
+        if reference.len() != p.len() {
+            self.rebuild_due = true;
+        }
+        let ctx = Drift {
+            half: 0.5 * dt,
+            dt,
+            force: &p.force,
+            torque: &p.torque,
+            inv_mass: &p.inv_mass,
+            inv_inertia: &p.inv_inertia,
+            reference: if reference.len() == p.position.len() {
+                reference
+            } else {
+                &[]
+            },
+            limit: 0.25 * self.neighbors.skin * self.neighbors.skin,
+            keep: self.settings.keep_region,
+        };
+        let due = if rayon::current_num_threads() == 1 {
+            ctx.chunk(0, &mut p.position, &mut p.velocity, &mut p.spin)
+        } else {
+            p.position
+                .par_chunks_mut(CHUNK)
+                .zip(p.velocity.par_chunks_mut(CHUNK))
+                .zip(p.spin.par_chunks_mut(CHUNK))
+                .enumerate()
+                .map(|(c, ((x, v), w))| ctx.chunk(c * CHUNK, x, v, w))
+                .reduce(|| false, |a, b| a | b)
+        };
+        self.rebuild_due |= due;
     }
 
     /// Kinetic plus gravitational potential energy (J), potential relative to the origin.
@@ -505,61 +559,201 @@ fn wall_contact(
     sphere_wall(position, radius, velocity, spin, q, wall.velocity)
 }
 
-/// First half of velocity Verlet, x += dt (v + dt/2 F/m), leaving in `velocity` (and `spin`)
-/// the prediction v + dt F/m of the end-of-step velocity that the velocity-dependent forces
-/// (dashpots, tangential spring) use; [`Simulation::compute_forces`] corrects it with the new
-/// force to the velocity-Verlet value v + dt/2 (F_old + F_new)/m.
-///
-/// Evaluating the dashpots at the half-step velocity instead would lag them by dt/2 and bias
-/// the restitution by about 0.5 % at dt = tau/50.
-fn kick_drift(p: &mut Particles, dt: f64) {
-    let half = 0.5 * dt;
-    let force = &p.force;
-    let torque = &p.torque;
-    let inv_mass = &p.inv_mass;
-    let inv_inertia = &p.inv_inertia;
-    p.position
-        .par_chunks_mut(CHUNK)
-        .zip(p.velocity.par_chunks_mut(CHUNK))
-        .zip(p.spin.par_chunks_mut(CHUNK))
-        .enumerate()
-        .for_each(|(c, ((x, v), w))| {
-            for k in 0..x.len() {
-                let s = c * CHUNK + k;
-                let kick = scale(force[s], half * inv_mass[s]);
-                let spin_kick = scale(torque[s], half * inv_inertia[s]);
-                x[k] = add(x[k], scale(add(v[k], kick), dt));
-                v[k] = add(v[k], scale(kick, 2.0));
-                w[k] = add(w[k], scale(spin_kick, 2.0));
-            }
-        });
+/// Inputs of the kick/drift pass.
+struct Drift<'a> {
+    half: f64,
+    dt: f64,
+    force: &'a [[f64; 3]],
+    torque: &'a [[f64; 3]],
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    /// Centres at the last rebuild, empty when the list is stale anyway.
+    reference: &'a [[f64; 3]],
+    limit: f64,
+    keep: Option<[[f64; 3]; 2]>,
 }
 
-/// Forces of a run of candidate pairs into their slots.
+impl Drift<'_> {
+    /// Kick and drift of the spheres from slot `first` on; true if a rebuild is due.
+    #[inline(always)]
+    fn chunk(
+        &self,
+        first: usize,
+        x: &mut [[f64; 3]],
+        v: &mut [[f64; 3]],
+        w: &mut [[f64; 3]],
+    ) -> bool {
+        let n = x.len();
+        let (v, w) = (&mut v[..n], &mut w[..n]);
+        let force = &self.force[first..first + n];
+        let torque = &self.torque[first..first + n];
+        let inv_mass = &self.inv_mass[first..first + n];
+        let inv_inertia = &self.inv_inertia[first..first + n];
+        let (dt, half) = (self.dt, self.half);
+        for k in 0..n {
+            let kick = scale(force[k], half * inv_mass[k]);
+            let spin_kick = scale(torque[k], half * inv_inertia[k]);
+            x[k] = add(x[k], scale(add(v[k], kick), dt));
+            v[k] = add(v[k], scale(kick, 2.0));
+            w[k] = add(w[k], scale(spin_kick, 2.0));
+        }
+        let mut due = false;
+        if self.reference.len() >= first + n {
+            let reference = &self.reference[first..first + n];
+            for k in 0..n {
+                let d = sub(x[k], reference[k]);
+                due |= !(dot(d, d) <= self.limit);
+            }
+        }
+        if let Some([lo, hi]) = self.keep {
+            for p in x.iter() {
+                for a in 0..3 {
+                    due |= !(p[a] >= lo[a] && p[a] <= hi[a]);
+                }
+            }
+        }
+        due
+    }
+}
+
+/// Inputs of the gather pass.
+struct Gather<'a> {
+    walls: &'a [Wall],
+    contact: &'a ContactTable,
+    gravity: [f64; 3],
+    start: &'a [u32],
+    entries: &'a [u32],
+    pair_out: &'a [ContactForce],
+    pair_touch: &'a [u8],
+    position: &'a [[f64; 3]],
+    radius: &'a [f64],
+    mass: &'a [f64],
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    half: f64,
+    dt: f64,
+    n_walls: usize,
+}
+
+impl Gather<'_> {
+    /// Sums of pair forces in list order, wall contacts, gravity and the second half kick of
+    /// the spheres from slot `first` on.
+    #[inline(always)]
+    fn chunk(
+        &self,
+        first: usize,
+        force: &mut [[f64; 3]],
+        torque: &mut [[f64; 3]],
+        velocity: &mut [[f64; 3]],
+        spin: &mut [[f64; 3]],
+        wall_shear: &mut [[f64; 3]],
+    ) {
+        let n_walls = self.n_walls;
+        let dt = self.dt;
+        for k in 0..force.len() {
+            let slot = first + k;
+            let mut f = scale(self.gravity, self.mass[slot]);
+            let mut t = [0.0; 3];
+            let range = self.start[slot] as usize..self.start[slot + 1] as usize;
+            for &e in &self.entries[range] {
+                let pair = (e >> 1) as usize;
+                if self.pair_touch[pair] == 0 {
+                    continue;
+                }
+                let out = &self.pair_out[pair];
+                if e & 1 == 0 {
+                    f = add(f, out.force);
+                    t = add(t, out.torque_first);
+                } else {
+                    f = sub(f, out.force);
+                    t = add(t, out.torque_second);
+                }
+            }
+            let pos = self.position[slot];
+            let r = self.radius[slot];
+            let shears = &mut wall_shear[k * n_walls..];
+            for (w, wall) in self.walls.iter().enumerate() {
+                let shear = &mut shears[w];
+                let height = wall.plane_distance(pos);
+                let touch = if wall.active && height < r && height > 0.0 {
+                    sphere_wall(
+                        pos,
+                        r,
+                        velocity[k],
+                        spin[k],
+                        wall.closest_point(pos),
+                        wall.velocity,
+                    )
+                } else {
+                    None
+                };
+                let Some(touch) = touch else {
+                    if *shear != [0.0; 3] {
+                        *shear = [0.0; 3];
+                    }
+                    continue;
+                };
+                let out = contact_force(&touch, self.contact.get(wall.kind), shear, dt);
+                f = add(f, out.force);
+                t = add(t, out.torque_first);
+            }
+            // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
+            velocity[k] = add(
+                velocity[k],
+                scale(sub(f, force[k]), self.half * self.inv_mass[slot]),
+            );
+            spin[k] = add(
+                spin[k],
+                scale(sub(t, torque[k]), self.half * self.inv_inertia[slot]),
+            );
+            force[k] = f;
+            torque[k] = t;
+        }
+    }
+}
+
+/// Forces of a run of candidate pairs into their slots; `touch` marks the pairs in contact
+/// (the slots of the others are left as they were).
 fn pair_chunk(
     p: &Particles,
     pairs: &[neighbor::Pair],
     shear: &mut [[f64; 3]],
     out: &mut [ContactForce],
+    touch: &mut [u8],
     params: &crate::contact::PairParams,
     dt: f64,
 ) {
-    for k in 0..shear.len() {
+    let n = shear.len();
+    let (pairs, out, touch) = (&pairs[..n], &mut out[..n], &mut touch[..n]);
+    let (position, radius) = (&p.position[..], &p.radius[..]);
+    let (velocity, spin) = (&p.velocity[..], &p.spin[..]);
+    for k in 0..n {
         let (i, j) = (pairs[k].i as usize, pairs[k].j as usize);
+        let (pi, pj) = (position[i], position[j]);
+        let d = sub(pj, pi);
+        let reach = radius[i] + radius[j];
+        if dot(d, d) >= reach * reach {
+            shear[k] = [0.0; 3];
+            touch[k] = 0;
+            continue;
+        }
         match sphere_sphere(
-            p.position[i],
-            p.position[j],
-            p.radius[i],
-            p.radius[j],
-            p.velocity[i],
-            p.velocity[j],
-            p.spin[i],
-            p.spin[j],
+            pi,
+            pj,
+            radius[i],
+            radius[j],
+            velocity[i],
+            velocity[j],
+            spin[i],
+            spin[j],
         ) {
-            Some(c) => out[k] = contact_force(&c, params, &mut shear[k], dt),
+            Some(c) => {
+                out[k] = contact_force(&c, params, &mut shear[k], dt);
+                touch[k] = 1;
+            }
             None => {
                 shear[k] = [0.0; 3];
-                out[k] = ContactForce::default();
+                touch[k] = 0;
             }
         }
     }
