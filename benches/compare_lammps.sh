@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Times the LAMMPS peer (pair gran/hooke/history, one MPI rank, one OpenMP thread) and
+# flumecal's `cargo bench --bench lammps` (one thread) on the same scene, back to back, and
+# prints the ratio of particle-steps per second, ours / LAMMPS.
+#
+# usage: benches/compare_lammps.sh [VENV_DIR]
+#   VENV_DIR   venv holding bin/lmp (default $LAMMPS_VENV or /tmp/lmp); LAMMPS is installed
+#              there with pip if missing (about a minute, about 400 MB)
+# env: FLUMECAL_LAMMPS_DIR (peer folder, default ../shared/peers/lammps from the crate root),
+#      TEND (simulated seconds, default 0.2), CARGO_TARGET_DIR (passed to cargo as usual)
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+venv=${1:-${LAMMPS_VENV:-/tmp/lmp}}
+peer=${FLUMECAL_LAMMPS_DIR:-$root/../shared/peers/lammps}
+tend=${TEND:-0.2}
+
+if [ ! -x "$venv/bin/lmp" ]; then
+    echo "installing LAMMPS into $venv ..."
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install --quiet "lammps[mpi]==2025.7.22.4.0"
+fi
+
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+cp -r "$peer"/. "$tmp"/
+
+# build first so that compilation is not timed next to LAMMPS
+(cd "$root" && cargo bench --bench lammps --no-run >/dev/null 2>&1)
+
+echo "== LAMMPS (legacy gran/hooke/history, 1 proc, tend $tend s)"
+(cd "$tmp" && OMP_NUM_THREADS=1 "$venv/bin/lmp" -in in.avalanche -var model legacy \
+    -var tend "$tend" -var dump no -log lammps.log >lammps.out 2>&1) || {
+    tail -20 "$tmp/lammps.out"; exit 1; }
+loop=$(grep -m1 '^Loop time of' "$tmp/lammps.out")
+echo "$loop"
+read -r l_time l_procs l_steps l_atoms < <(echo "$loop" | awk '{print $4, $6, $9, $12}')
+# fraction in the reservoir from LAMMPS's thermo output (step, t, atoms, nres, fres, ...)
+awk '$1 == 50000 || $1 == 100000 { printf "LAMMPS legacy: t = %.1f s, fraction in reservoir %.3f\n", $2, $5 }' \
+    "$tmp/lammps.out"
+
+echo "== flumecal (benches/lammps.rs, 1 thread)"
+ours_out=$(cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" FLUMECAL_THREADS=1 \
+    cargo bench --bench lammps 2>/dev/null)
+echo "$ours_out"
+ours=$(echo "$ours_out" | sed -n 's/.*particle_steps_per_s=\([0-9.eE+-]*\).*/\1/p')
+
+awk -v t="$l_time" -v p="$l_procs" -v n="$l_steps" -v m="$l_atoms" -v ours="$ours" 'BEGIN {
+    lammps = m * n / t
+    printf "LAMMPS   : %d atoms x %d steps / %.2f s loop time = %.3e particle-steps/s (%d proc)\n", m, n, t, lammps, p
+    printf "flumecal : %.3e particle-steps/s (1 thread)\n", ours
+    printf "ratio flumecal / LAMMPS = %.2f\n", ours / lammps
+}'
