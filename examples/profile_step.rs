@@ -71,6 +71,17 @@ fn main() {
             sim
         }
     };
+    let wall_contacts = |sim: &Simulation| {
+        sim.wall_shear
+            .iter()
+            .filter(|s| s[0] != 0.0 || s[1] != 0.0 || s[2] != 0.0)
+            .count()
+    };
+    println!(
+        "{} walls, {} wall contacts with shear",
+        sim.walls.len(),
+        wall_contacts(&sim)
+    );
     let start = Instant::now();
     sim.run_steps(steps).unwrap();
     let secs = start.elapsed().as_secs_f64();

@@ -19,7 +19,7 @@ pub mod walls;
 
 use crate::contact::{ContactTable, PairKind};
 use crate::error::{Error, Result};
-use forces::{contact_force, sphere_sphere, sphere_wall, ContactForce};
+use forces::{contact_force, sphere_sphere, sphere_wall};
 use neighbor::{Grid, NeighborList};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -86,10 +86,16 @@ pub struct Simulation {
     #[serde(skip)]
     grid: Grid,
     #[serde(skip)]
-    pair_out: Vec<ContactForce>,
-    /// 1 where the pair touched at the last force evaluation (its `pair_out` slot is valid).
+    pair_out: Vec<PairOut>,
+    /// 1 where the pair touched at the last force evaluation; the `pair_out` slots of the
+    /// others are zero.
     #[serde(skip)]
     pair_touch: Vec<u8>,
+    /// `neighbors.rebuilds` when `pair_out` and `pair_touch` were last reset.
+    #[serde(skip)]
+    pair_list_seen: Option<u64>,
+    #[serde(skip)]
+    planes: Vec<Plane>,
     /// Mass of each slot (kg), 1 / inv_mass, refreshed at every rebuild.
     #[serde(skip)]
     mass: Vec<f64>,
@@ -134,6 +140,8 @@ impl Simulation {
             grid: Grid::default(),
             pair_out: Vec::new(),
             pair_touch: Vec::new(),
+            pair_list_seen: None,
+            planes: Vec::new(),
             mass: Vec::new(),
             rebuild_due: false,
             ready: false,
@@ -270,10 +278,14 @@ impl Simulation {
         let serial = rayon::current_num_threads() == 1;
         let nl = &mut self.neighbors;
         let n_pairs = nl.pairs.len();
-        if self.pair_out.len() < n_pairs {
-            self.pair_out.resize(n_pairs, ContactForce::default());
+        if self.pair_list_seen != Some(nl.rebuilds) || self.pair_out.len() != n_pairs {
+            // a new list: pair indices changed, start from all-zero slots
+            self.pair_out.clear();
+            self.pair_out.resize(n_pairs, PairOut::default());
+            self.pair_touch.clear();
+            self.pair_touch.resize(n_pairs, 0);
+            self.pair_list_seen = Some(nl.rebuilds);
         }
-        self.pair_touch.resize(n_pairs, 0);
         let params = *self.contact.get(PairKind::SphereSphere);
         let p = &self.particles;
         let pairs = &nl.pairs;
@@ -311,14 +323,22 @@ impl Simulation {
             spin,
             ..
         } = &mut self.particles;
+        self.planes.clear();
+        self.planes
+            .extend(self.walls.iter().enumerate().map(|(w, wall)| Plane {
+                origin: wall.origin,
+                normal: wall.normal,
+                floor: if wall.active { 0.0 } else { f64::INFINITY },
+                wall: w,
+            }));
         let ctx = Gather {
             walls: &self.walls,
+            planes: &self.planes,
             contact: &self.contact,
             gravity: self.settings.gravity,
             start: &nl.start,
             entries: &nl.entries,
             pair_out: &self.pair_out,
-            pair_touch: &self.pair_touch,
             position,
             radius,
             mass: &self.mass,
@@ -616,15 +636,25 @@ impl Drift<'_> {
     }
 }
 
+/// The plane of a wall as the gather pass tests it: touching needs 0 < height < radius.
+#[derive(Debug, Clone, Copy)]
+struct Plane {
+    origin: [f64; 3],
+    normal: [f64; 3],
+    /// 0 for an active wall, +infinity for an inactive one.
+    floor: f64,
+    wall: usize,
+}
+
 /// Inputs of the gather pass.
 struct Gather<'a> {
     walls: &'a [Wall],
+    planes: &'a [Plane],
     contact: &'a ContactTable,
     gravity: [f64; 3],
     start: &'a [u32],
     entries: &'a [u32],
-    pair_out: &'a [ContactForce],
-    pair_touch: &'a [u8],
+    pair_out: &'a [PairOut],
     position: &'a [[f64; 3]],
     radius: &'a [f64],
     mass: &'a [f64],
@@ -655,42 +685,39 @@ impl Gather<'_> {
             let mut f = scale(self.gravity, self.mass[slot]);
             let mut t = [0.0; 3];
             let range = self.start[slot] as usize..self.start[slot + 1] as usize;
+            // slots of pairs not in contact are zero, so every entry is summed without a
+            // branch: the force times +1 or -1 (exact), the torque of the sphere's role
             for &e in &self.entries[range] {
-                let pair = (e >> 1) as usize;
-                if self.pair_touch[pair] == 0 {
-                    continue;
-                }
-                let out = &self.pair_out[pair];
-                if e & 1 == 0 {
-                    f = add(f, out.force);
-                    t = add(t, out.torque_first);
-                } else {
-                    f = sub(f, out.force);
-                    t = add(t, out.torque_second);
-                }
+                let out = &self.pair_out[(e >> 1) as usize];
+                let role = (e & 1) as usize;
+                let sign = 1.0 - 2.0 * role as f64;
+                f = add(f, scale(out.force, sign));
+                t = add(t, out.torque[role]);
             }
             let pos = self.position[slot];
             let r = self.radius[slot];
-            let shears = &mut wall_shear[k * n_walls..];
-            for (w, wall) in self.walls.iter().enumerate() {
-                let shear = &mut shears[w];
-                let height = wall.plane_distance(pos);
-                let touch = if wall.active && height < r && height > 0.0 {
-                    sphere_wall(
-                        pos,
-                        r,
-                        velocity[k],
-                        spin[k],
-                        wall.closest_point(pos),
-                        wall.velocity,
-                    )
-                } else {
-                    None
-                };
-                let Some(touch) = touch else {
-                    if *shear != [0.0; 3] {
+            let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
+            for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
+                let rel = sub(pos, plane.origin);
+                let height = dot(rel, plane.normal);
+                // inactive walls have an infinite offset and never touch
+                if !(height < r && height > plane.floor) {
+                    // same as always writing zero, but without the store in the common case
+                    if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
                         *shear = [0.0; 3];
                     }
+                    continue;
+                }
+                let wall = &self.walls[plane.wall];
+                let Some(touch) = sphere_wall(
+                    pos,
+                    r,
+                    velocity[k],
+                    spin[k],
+                    wall.closest_point(pos),
+                    wall.velocity,
+                ) else {
+                    *shear = [0.0; 3];
                     continue;
                 };
                 let out = contact_force(&touch, self.contact.get(wall.kind), shear, dt);
@@ -712,13 +739,20 @@ impl Gather<'_> {
     }
 }
 
-/// Forces of a run of candidate pairs into their slots; `touch` marks the pairs in contact
-/// (the slots of the others are left as they were).
+/// Force on the first sphere of a pair and the torques on both (index 0 first, 1 second).
+#[derive(Debug, Clone, Copy, Default)]
+struct PairOut {
+    force: [f64; 3],
+    torque: [[f64; 3]; 2],
+}
+
+/// Forces of a run of candidate pairs into their slots; `touch` marks the pairs in contact,
+/// the slots of the others are (kept) zero.
 fn pair_chunk(
     p: &Particles,
     pairs: &[neighbor::Pair],
     shear: &mut [[f64; 3]],
-    out: &mut [ContactForce],
+    out: &mut [PairOut],
     touch: &mut [u8],
     params: &crate::contact::PairParams,
     dt: f64,
@@ -734,7 +768,10 @@ fn pair_chunk(
         let reach = radius[i] + radius[j];
         if dot(d, d) >= reach * reach {
             shear[k] = [0.0; 3];
-            touch[k] = 0;
+            if touch[k] != 0 {
+                out[k] = PairOut::default();
+                touch[k] = 0;
+            }
             continue;
         }
         match sphere_sphere(
@@ -748,12 +785,19 @@ fn pair_chunk(
             spin[j],
         ) {
             Some(c) => {
-                out[k] = contact_force(&c, params, &mut shear[k], dt);
+                let cf = contact_force(&c, params, &mut shear[k], dt);
+                out[k] = PairOut {
+                    force: cf.force,
+                    torque: [cf.torque_first, cf.torque_second],
+                };
                 touch[k] = 1;
             }
             None => {
                 shear[k] = [0.0; 3];
-                touch[k] = 0;
+                if touch[k] != 0 {
+                    out[k] = PairOut::default();
+                    touch[k] = 0;
+                }
             }
         }
     }
