@@ -96,6 +96,12 @@ pub struct Simulation {
     pair_list_seen: Option<u64>,
     #[serde(skip)]
     planes: Vec<Plane>,
+    /// Per slot, bit w set when wall w may touch the sphere before the next rebuild.
+    #[serde(skip)]
+    near_walls: Vec<u64>,
+    /// The walls `near_walls` was computed for; `None` forces a refresh.
+    #[serde(skip)]
+    near_for: Option<Vec<WallKey>>,
     /// Mass of each slot (kg), 1 / inv_mass, refreshed at every rebuild.
     #[serde(skip)]
     mass: Vec<f64>,
@@ -142,6 +148,8 @@ impl Simulation {
             pair_touch: Vec::new(),
             pair_list_seen: None,
             planes: Vec::new(),
+            near_walls: Vec::new(),
+            near_for: None,
             mass: Vec::new(),
             rebuild_due: false,
             ready: false,
@@ -245,6 +253,35 @@ impl Simulation {
         self.mass
             .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
         self.rebuild_due = false;
+        self.near_for = None;
+    }
+
+    /// Marks for every sphere the walls that can touch it before the next rebuild: active
+    /// walls that move, or whose plane is nearer than radius + skin (a rebuild comes before
+    /// any sphere moves half the skin). Wall shear slots of the other walls are zeroed, as the
+    /// gather would do for a wall not in contact.
+    fn refresh_near_walls(&mut self) {
+        let n_walls = self.walls.len().max(1);
+        let skin = self.neighbors.skin;
+        let p = &self.particles;
+        self.near_walls.clear();
+        for k in 0..p.len() {
+            let mut mask = 0u64;
+            for (w, wall) in self.walls.iter().enumerate() {
+                let near = wall.active
+                    && (wall.velocity != [0.0; 3]
+                        || !(wall.plane_distance(p.position[k]) >= p.radius[k] + skin));
+                if w >= 64 {
+                    // more than 64 walls: the gather tests all of them
+                } else if near {
+                    mask |= 1u64 << w;
+                } else {
+                    self.wall_shear[k * n_walls + w] = [0.0; 3];
+                }
+            }
+            self.near_walls.push(mask);
+        }
+        self.near_for = Some(self.walls.iter().map(WallKey::of).collect());
     }
 
     /// After removal, pair slots refer to old slots: rewrite the pair list to the new slots
@@ -274,6 +311,19 @@ impl Simulation {
 
     /// Pair forces into per-pair slots, then per-sphere sums, walls, gravity, (half kick).
     fn compute_forces(&mut self, kick: bool) {
+        let walls_changed = match &self.near_for {
+            Some(keys) => {
+                keys.len() != self.walls.len()
+                    || keys
+                        .iter()
+                        .zip(&self.walls)
+                        .any(|(k, w)| *k != WallKey::of(w))
+            }
+            None => true,
+        };
+        if walls_changed || self.near_walls.len() != self.particles.len() {
+            self.refresh_near_walls();
+        }
         let dt = self.settings.time_step;
         let serial = rayon::current_num_threads() == 1;
         let nl = &mut self.neighbors;
@@ -334,6 +384,7 @@ impl Simulation {
         let ctx = Gather {
             walls: &self.walls,
             planes: &self.planes,
+            near_walls: &self.near_walls,
             contact: &self.contact,
             gravity: self.settings.gravity,
             start: &nl.start,
@@ -636,6 +687,28 @@ impl Drift<'_> {
     }
 }
 
+/// What `near_walls` depends on: a wall's activity, plane, and whether it moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct WallKey {
+    active: bool,
+    moving: bool,
+    origin: [f64; 3],
+    normal: [f64; 3],
+}
+
+impl WallKey {
+    fn of(w: &Wall) -> Self {
+        let moving = w.velocity != [0.0; 3];
+        WallKey {
+            active: w.active,
+            moving,
+            // a moving wall is near every sphere whatever its position
+            origin: if moving { [0.0; 3] } else { w.origin },
+            normal: w.normal,
+        }
+    }
+}
+
 /// The plane of a wall as the gather pass tests it: touching needs 0 < height < radius.
 #[derive(Debug, Clone, Copy)]
 struct Plane {
@@ -650,6 +723,7 @@ struct Plane {
 struct Gather<'a> {
     walls: &'a [Wall],
     planes: &'a [Plane],
+    near_walls: &'a [u64],
     contact: &'a ContactTable,
     gravity: [f64; 3],
     start: &'a [u32],
@@ -679,7 +753,6 @@ impl Gather<'_> {
         wall_shear: &mut [[f64; 3]],
     ) {
         let n_walls = self.n_walls;
-        let dt = self.dt;
         for k in 0..force.len() {
             let slot = first + k;
             let mut f = scale(self.gravity, self.mass[slot]);
@@ -697,32 +770,27 @@ impl Gather<'_> {
             let pos = self.position[slot];
             let r = self.radius[slot];
             let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
-            for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
-                let rel = sub(pos, plane.origin);
-                let height = dot(rel, plane.normal);
-                // inactive walls have an infinite offset and never touch
-                if !(height < r && height > plane.floor) {
-                    // same as always writing zero, but without the store in the common case
-                    if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
-                        *shear = [0.0; 3];
-                    }
-                    continue;
+            let (v, w) = (velocity[k], spin[k]);
+            if self.planes.len() <= 64 {
+                let mut near = self.near_walls[slot];
+                while near != 0 {
+                    let i = near.trailing_zeros() as usize;
+                    near &= near - 1;
+                    self.wall(
+                        &self.planes[i],
+                        &mut shears[i],
+                        pos,
+                        r,
+                        v,
+                        w,
+                        &mut f,
+                        &mut t,
+                    );
                 }
-                let wall = &self.walls[plane.wall];
-                let Some(touch) = sphere_wall(
-                    pos,
-                    r,
-                    velocity[k],
-                    spin[k],
-                    wall.closest_point(pos),
-                    wall.velocity,
-                ) else {
-                    *shear = [0.0; 3];
-                    continue;
-                };
-                let out = contact_force(&touch, self.contact.get(wall.kind), shear, dt);
-                f = add(f, out.force);
-                t = add(t, out.torque_first);
+            } else {
+                for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
+                    self.wall(plane, shear, pos, r, v, w, &mut f, &mut t);
+                }
             }
             // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
             velocity[k] = add(
@@ -735,6 +803,52 @@ impl Gather<'_> {
             );
             force[k] = f;
             torque[k] = t;
+        }
+    }
+
+    /// Contact of one sphere with one wall, added to its force `f` and torque `t`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn wall(
+        &self,
+        plane: &Plane,
+        shear: &mut [f64; 3],
+        pos: [f64; 3],
+        r: f64,
+        velocity: [f64; 3],
+        spin: [f64; 3],
+        f: &mut [f64; 3],
+        t: &mut [f64; 3],
+    ) {
+        let dt = self.dt;
+        {
+            {
+                let rel = sub(pos, plane.origin);
+                let height = dot(rel, plane.normal);
+                // inactive walls have an infinite offset and never touch
+                if !(height < r && height > plane.floor) {
+                    // same as always writing zero, but without the store in the common case
+                    if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
+                        *shear = [0.0; 3];
+                    }
+                    return;
+                }
+                let wall = &self.walls[plane.wall];
+                let Some(touch) = sphere_wall(
+                    pos,
+                    r,
+                    velocity,
+                    spin,
+                    wall.closest_point(pos),
+                    wall.velocity,
+                ) else {
+                    *shear = [0.0; 3];
+                    return;
+                };
+                let out = contact_force(&touch, self.contact.get(wall.kind), shear, dt);
+                *f = add(*f, out.force);
+                *t = add(*t, out.torque_first);
+            }
         }
     }
 }
