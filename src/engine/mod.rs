@@ -96,6 +96,11 @@ pub struct Simulation {
     pair_list_seen: Option<u64>,
     #[serde(skip)]
     planes: Vec<Plane>,
+    /// One thread: per-sphere sums of the pair forces and torques.
+    #[serde(skip)]
+    sum_force: Vec<[f64; 3]>,
+    #[serde(skip)]
+    sum_torque: Vec<[f64; 3]>,
     /// Per slot, bit w set when wall w may touch the sphere before the next rebuild.
     #[serde(skip)]
     near_walls: Vec<u64>,
@@ -148,6 +153,8 @@ impl Simulation {
             pair_touch: Vec::new(),
             pair_list_seen: None,
             planes: Vec::new(),
+            sum_force: Vec::new(),
+            sum_torque: Vec::new(),
             near_walls: Vec::new(),
             near_for: None,
             mass: Vec::new(),
@@ -341,15 +348,24 @@ impl Simulation {
         let pairs = &nl.pairs;
         let out = &mut self.pair_out[..n_pairs];
         if serial {
-            pair_chunk(
+            // one thread: sum the pair forces straight into per-sphere accumulators, in pair
+            // order, which is the order the parallel gather sums them in (see pair_scatter)
+            self.sum_force.clear();
+            self.sum_force
+                .extend(self.mass.iter().map(|&m| scale(self.settings.gravity, m)));
+            self.sum_torque.clear();
+            self.sum_torque.resize(p.len(), [0.0; 3]);
+            pair_scatter(
                 p,
                 pairs,
                 &mut nl.shear,
-                out,
-                &mut self.pair_touch,
+                &mut self.sum_force,
+                &mut self.sum_torque,
                 &params,
                 dt,
             );
+            // pair_out is not kept up to date here: reset it before the next parallel pass
+            self.pair_list_seen = None;
         } else {
             nl.shear
                 .par_chunks_mut(CHUNK)
@@ -385,6 +401,7 @@ impl Simulation {
             walls: &self.walls,
             planes: &self.planes,
             near_walls: &self.near_walls,
+            sums: None,
             contact: &self.contact,
             gravity: self.settings.gravity,
             start: &nl.start,
@@ -400,6 +417,10 @@ impl Simulation {
             n_walls,
         };
         if serial {
+            let ctx = Gather {
+                sums: Some((&self.sum_force, &self.sum_torque)),
+                ..ctx
+            };
             ctx.chunk(0, force, torque, velocity, spin, &mut self.wall_shear);
         } else {
             force
@@ -721,6 +742,8 @@ struct Plane {
 
 /// Inputs of the gather pass.
 struct Gather<'a> {
+    /// Per-sphere pair-force and torque sums already made (one thread), else summed here.
+    sums: Option<(&'a [[f64; 3]], &'a [[f64; 3]])>,
     walls: &'a [Wall],
     planes: &'a [Plane],
     near_walls: &'a [u64],
@@ -755,18 +778,24 @@ impl Gather<'_> {
         let n_walls = self.n_walls;
         for k in 0..force.len() {
             let slot = first + k;
-            let mut f = scale(self.gravity, self.mass[slot]);
-            let mut t = [0.0; 3];
-            let range = self.start[slot] as usize..self.start[slot + 1] as usize;
-            // slots of pairs not in contact are zero, so every entry is summed without a
-            // branch: the force times +1 or -1 (exact), the torque of the sphere's role
-            for &e in &self.entries[range] {
-                let out = &self.pair_out[(e >> 1) as usize];
-                let role = (e & 1) as usize;
-                let sign = 1.0 - 2.0 * role as f64;
-                f = add(f, scale(out.force, sign));
-                t = add(t, out.torque[role]);
-            }
+            let (mut f, mut t) = match self.sums {
+                Some((sf, st)) => (sf[slot], st[slot]),
+                None => {
+                    let mut f = scale(self.gravity, self.mass[slot]);
+                    let mut t = [0.0; 3];
+                    let range = self.start[slot] as usize..self.start[slot + 1] as usize;
+                    // slots of pairs not in contact are zero, so every entry is summed without
+                    // a branch: the force times +1 or -1 (exact), the torque of its role
+                    for &e in &self.entries[range] {
+                        let out = &self.pair_out[(e >> 1) as usize];
+                        let role = (e & 1) as usize;
+                        let sign = 1.0 - 2.0 * role as f64;
+                        f = add(f, scale(out.force, sign));
+                        t = add(t, out.torque[role]);
+                    }
+                    (f, t)
+                }
+            };
             let pos = self.position[slot];
             let r = self.radius[slot];
             let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
@@ -848,6 +877,63 @@ impl Gather<'_> {
                 let out = contact_force(&touch, self.contact.get(wall.kind), shear, dt);
                 *f = add(*f, out.force);
                 *t = add(*t, out.torque_first);
+            }
+        }
+    }
+}
+
+/// One thread: the forces of all candidate pairs, summed in pair order into `sum_force` (which
+/// starts at the gravity forces) and `sum_torque` (starting at zero). For each sphere this is
+/// the sequence of additions the parallel gather makes, bit for bit: the gather adds, in pair
+/// order, F (first sphere) or F * -1 (second; x + F * -1 == x - F exactly) and the torque,
+/// and for a pair not in contact the zero slot, i.e. +0.0 to the first sphere's force and
+/// both torques and -0.0 (a no-op) to the second sphere's force. Those +0.0 additions are
+/// kept here too, since they turn a -0.0 sum into +0.0.
+fn pair_scatter(
+    p: &Particles,
+    pairs: &[neighbor::Pair],
+    shear: &mut [[f64; 3]],
+    sum_force: &mut [[f64; 3]],
+    sum_torque: &mut [[f64; 3]],
+    params: &crate::contact::PairParams,
+    dt: f64,
+) {
+    let n = shear.len();
+    let pairs = &pairs[..n];
+    let (position, radius) = (&p.position[..], &p.radius[..]);
+    let (velocity, spin) = (&p.velocity[..], &p.spin[..]);
+    for k in 0..n {
+        let (i, j) = (pairs[k].i as usize, pairs[k].j as usize);
+        let (pi, pj) = (position[i], position[j]);
+        let d = sub(pj, pi);
+        let reach = radius[i] + radius[j];
+        let touch = if dot(d, d) >= reach * reach {
+            None
+        } else {
+            sphere_sphere(
+                pi,
+                pj,
+                radius[i],
+                radius[j],
+                velocity[i],
+                velocity[j],
+                spin[i],
+                spin[j],
+            )
+        };
+        match touch {
+            Some(c) => {
+                let cf = contact_force(&c, params, &mut shear[k], dt);
+                sum_force[i] = add(sum_force[i], cf.force);
+                sum_force[j] = sub(sum_force[j], cf.force);
+                sum_torque[i] = add(sum_torque[i], cf.torque_first);
+                sum_torque[j] = add(sum_torque[j], cf.torque_second);
+            }
+            None => {
+                shear[k] = [0.0; 3];
+                sum_force[i] = add(sum_force[i], [0.0; 3]);
+                sum_torque[i] = add(sum_torque[i], [0.0; 3]);
+                sum_torque[j] = add(sum_torque[j], [0.0; 3]);
             }
         }
     }
