@@ -351,8 +351,11 @@ impl Simulation {
             // one thread: sum the pair forces straight into per-sphere accumulators, in pair
             // order, which is the order the parallel gather sums them in (see pair_scatter)
             self.sum_force.clear();
-            self.sum_force
-                .extend(self.mass.iter().map(|&m| scale(self.settings.gravity, m)));
+            self.sum_force.extend(
+                self.mass
+                    .iter()
+                    .map(|&m| gravity_force(self.settings.gravity, m)),
+            );
             self.sum_torque.clear();
             self.sum_torque.resize(p.len(), [0.0; 3]);
             pair_scatter(
@@ -781,7 +784,7 @@ impl Gather<'_> {
             let (mut f, mut t) = match self.sums {
                 Some((sf, st)) => (sf[slot], st[slot]),
                 None => {
-                    let mut f = scale(self.gravity, self.mass[slot]);
+                    let mut f = gravity_force(self.gravity, self.mass[slot]);
                     let mut t = [0.0; 3];
                     let range = self.start[slot] as usize..self.start[slot + 1] as usize;
                     // slots of pairs not in contact are zero, so every entry is summed without
@@ -883,12 +886,13 @@ impl Gather<'_> {
 }
 
 /// One thread: the forces of all candidate pairs, summed in pair order into `sum_force` (which
-/// starts at the gravity forces) and `sum_torque` (starting at zero). For each sphere this is
+/// starts at [`gravity_force`]) and `sum_torque` (starting at +0.0). For each sphere this is
 /// the sequence of additions the parallel gather makes, bit for bit: the gather adds, in pair
 /// order, F (first sphere) or F * -1 (second; x + F * -1 == x - F exactly) and the torque,
-/// and for a pair not in contact the zero slot, i.e. +0.0 to the first sphere's force and
-/// both torques and -0.0 (a no-op) to the second sphere's force. Those +0.0 additions are
-/// kept here too, since they turn a -0.0 sum into +0.0.
+/// and for a pair not in contact the zero slot, i.e. +0.0 or -0.0. Adding a signed zero can
+/// only turn a -0.0 sum into +0.0, and in round-to-nearest a sum is -0.0 only if every term
+/// so far was -0.0; as both sums start from values that are not -0.0, those additions are
+/// no-ops and are skipped here.
 fn pair_scatter(
     p: &Particles,
     pairs: &[neighbor::Pair],
@@ -929,14 +933,16 @@ fn pair_scatter(
                 sum_torque[i] = add(sum_torque[i], cf.torque_first);
                 sum_torque[j] = add(sum_torque[j], cf.torque_second);
             }
-            None => {
-                shear[k] = [0.0; 3];
-                sum_force[i] = add(sum_force[i], [0.0; 3]);
-                sum_torque[i] = add(sum_torque[i], [0.0; 3]);
-                sum_torque[j] = add(sum_torque[j], [0.0; 3]);
-            }
+            None => shear[k] = [0.0; 3],
         }
     }
+}
+
+/// Gravity force m g of a sphere, with -0.0 components made +0.0 (so that the force sums of
+/// the one- and many-thread paths agree bit for bit; see [`pair_scatter`]).
+#[inline(always)]
+fn gravity_force(gravity: [f64; 3], mass: f64) -> [f64; 3] {
+    add(scale(gravity, mass), [0.0; 3])
 }
 
 /// Force on the first sphere of a pair and the torques on both (index 0 first, 1 second).
