@@ -15,7 +15,7 @@ use flumecal::contact::{
 use flumecal::engine::{EngineSettings, Particles, Simulation, Wall};
 use nalgebra::Vector3;
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// LAMMPS `in.model`: k_n (N/m), pair and wall gamma_n (1/s), k_t / k_n, gamma_t / gamma_n, mu.
@@ -30,7 +30,7 @@ const GATE_X: f64 = 0.35;
 
 /// Reads the Atoms (id type diameter density x y z ...) and Velocities (id vx vy vz wx wy wz)
 /// sections of a LAMMPS data file, converted to our frame.
-fn read_data(path: &PathBuf) -> Particles {
+fn read_data(path: &Path) -> Particles {
     let text = std::fs::read_to_string(path)
         .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
     let mut section = "";
@@ -99,7 +99,7 @@ fn hooke(kind: PairKind, effective_mass: f64, gamma_n: f64) -> PairParams {
     }
 }
 
-fn scene(dir: &PathBuf) -> Simulation {
+fn scene(dir: &Path) -> Simulation {
     let particles = read_data(&dir.join("settled.data"));
     let mass = particles.mass(0);
     let contact = ContactTable {

@@ -389,7 +389,7 @@ impl PairParams {
 /// each cubing the error. Zero, subnormal, infinite and NaN inputs go to `f64::cbrt`.
 #[inline(always)]
 pub fn fast_cbrt(x: f64) -> f64 {
-    if !(x >= f64::MIN_POSITIVE && x <= f64::MAX) {
+    if !(f64::MIN_POSITIVE..=f64::MAX).contains(&x) {
         return x.cbrt();
     }
     let mut y = f64::from_bits(x.to_bits() / 3 + 0x2A9F_7893_782D_A1CE);

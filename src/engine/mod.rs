@@ -276,8 +276,10 @@ impl Simulation {
             let mut mask = 0u64;
             for (w, wall) in self.walls.iter().enumerate() {
                 let near = wall.active
-                    && (wall.velocity != [0.0; 3]
-                        || !(wall.plane_distance(p.position[k]) >= p.radius[k] + skin));
+                    && (wall.velocity != [0.0; 3] || {
+                        let h = wall.plane_distance(p.position[k]);
+                        h < p.radius[k] + skin || h.is_nan()
+                    });
                 if w >= 64 {
                     // more than 64 walls: the gather tests all of them
                 } else if near {
@@ -697,7 +699,8 @@ impl Drift<'_> {
             let reference = &self.reference[first..first + n];
             for k in 0..n {
                 let d = sub(x[k], reference[k]);
-                due |= !(dot(d, d) <= self.limit);
+                let d2 = dot(d, d);
+                due |= (d2 > self.limit) | d2.is_nan();
             }
         }
         if let Some([lo, hi]) = self.keep {
@@ -743,10 +746,13 @@ struct Plane {
     wall: usize,
 }
 
+/// Per-sphere force and torque sums of the pair contacts.
+type Sums<'a> = (&'a [[f64; 3]], &'a [[f64; 3]]);
+
 /// Inputs of the gather pass.
 struct Gather<'a> {
     /// Per-sphere pair-force and torque sums already made (one thread), else summed here.
-    sums: Option<(&'a [[f64; 3]], &'a [[f64; 3]])>,
+    sums: Option<Sums<'a>>,
     walls: &'a [Wall],
     planes: &'a [Plane],
     near_walls: &'a [u64],

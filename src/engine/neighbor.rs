@@ -65,7 +65,8 @@ impl NeighborList {
             .zip(&self.reference)
             .any(|(p, r)| {
                 let d = sub(*p, *r);
-                !(dot(d, d) <= limit)
+                let d2 = dot(d, d);
+                d2 > limit || d2.is_nan()
             })
     }
 
