@@ -19,7 +19,7 @@ pub mod walls;
 
 use crate::contact::{ContactTable, PairKind};
 use crate::error::{Error, Result};
-use forces::{contact_force, sphere_sphere, sphere_wall, ContactForce};
+use forces::{contact_force, sphere_sphere, sphere_wall};
 use neighbor::{Grid, NeighborList};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -86,7 +86,33 @@ pub struct Simulation {
     #[serde(skip)]
     grid: Grid,
     #[serde(skip)]
-    pair_out: Vec<ContactForce>,
+    pair_out: Vec<PairOut>,
+    /// 1 where the pair touched at the last force evaluation; the `pair_out` slots of the
+    /// others are zero.
+    #[serde(skip)]
+    pair_touch: Vec<u8>,
+    /// `neighbors.rebuilds` when `pair_out` and `pair_touch` were last reset.
+    #[serde(skip)]
+    pair_list_seen: Option<u64>,
+    #[serde(skip)]
+    planes: Vec<Plane>,
+    /// One thread: per-sphere sums of the pair forces and torques.
+    #[serde(skip)]
+    sum_force: Vec<[f64; 3]>,
+    #[serde(skip)]
+    sum_torque: Vec<[f64; 3]>,
+    /// Per slot, bit w set when wall w may touch the sphere before the next rebuild.
+    #[serde(skip)]
+    near_walls: Vec<u64>,
+    /// The walls `near_walls` was computed for; `None` forces a refresh.
+    #[serde(skip)]
+    near_for: Option<Vec<WallKey>>,
+    /// Mass of each slot (kg), 1 / inv_mass, refreshed at every rebuild.
+    #[serde(skip)]
+    mass: Vec<f64>,
+    /// Set by the kick/drift pass when the list must be rebuilt.
+    #[serde(skip)]
+    rebuild_due: bool,
 }
 
 impl Simulation {
@@ -122,6 +148,15 @@ impl Simulation {
             energy_ceiling: None,
             grid: Grid::default(),
             pair_out: Vec::new(),
+            pair_touch: Vec::new(),
+            pair_list_seen: None,
+            planes: Vec::new(),
+            sum_force: Vec::new(),
+            sum_torque: Vec::new(),
+            near_walls: Vec::new(),
+            near_for: None,
+            mass: Vec::new(),
+            rebuild_due: false,
         })
     }
 
@@ -163,11 +198,16 @@ impl Simulation {
                 self.energy_ceiling = Some(self.energy_bound());
             }
         }
-        kick_drift(&mut self.particles, dt);
+        if self.mass.len() != self.particles.len() {
+            // restored from a checkpoint: the derived per-slot cache is not stored
+            self.mass.clear();
+            self.mass.extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
+        }
+        self.kick_drift(dt);
         for w in &mut self.walls {
             w.advance(dt);
         }
-        if self.needs_rebuild() {
+        if self.rebuild_due {
             self.rebuild();
         }
         self.compute_forces(true);
@@ -177,20 +217,6 @@ impl Simulation {
             self.check_health()?;
         }
         Ok(())
-    }
-
-    fn needs_rebuild(&self) -> bool {
-        if self.neighbors.needs_rebuild(&self.particles) {
-            return true;
-        }
-        match self.settings.keep_region {
-            Some([lo, hi]) => self
-                .particles
-                .position
-                .iter()
-                .any(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a])),
-            None => false,
-        }
     }
 
     /// Removes spheres outside the keep region, sorts the rest in cell order, rebuilds the list.
@@ -233,6 +259,41 @@ impl Simulation {
         }
         self.neighbors
             .rebuild(&self.particles, &ids_before_sort, &mut self.grid);
+        self.mass.clear();
+        self.mass
+            .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
+        self.rebuild_due = false;
+        self.near_for = None;
+    }
+
+    /// Marks for every sphere the walls that can touch it before the next rebuild: active
+    /// walls that move, or whose plane is nearer than radius + skin (a rebuild comes before
+    /// any sphere moves half the skin). Wall shear slots of the other walls are zeroed, as the
+    /// gather would do for a wall not in contact.
+    fn refresh_near_walls(&mut self) {
+        let n_walls = self.walls.len().max(1);
+        let skin = self.neighbors.skin;
+        let p = &self.particles;
+        self.near_walls.clear();
+        for k in 0..p.len() {
+            let mut mask = 0u64;
+            for (w, wall) in self.walls.iter().enumerate() {
+                let near = wall.active
+                    && (wall.velocity != [0.0; 3] || {
+                        let h = wall.plane_distance(p.position[k]);
+                        h < p.radius[k] + skin || h.is_nan()
+                    });
+                if w >= 64 {
+                    // more than 64 walls: the gather tests all of them
+                } else if near {
+                    mask |= 1u64 << w;
+                } else {
+                    self.wall_shear[k * n_walls + w] = [0.0; 3];
+                }
+            }
+            self.near_walls.push(mask);
+        }
+        self.near_for = Some(self.walls.iter().map(WallKey::of).collect());
     }
 
     /// After removal, pair slots refer to old slots: rewrite the pair list to the new slots
@@ -262,75 +323,170 @@ impl Simulation {
 
     /// Pair forces into per-pair slots, then per-sphere sums, walls, gravity, (half kick).
     fn compute_forces(&mut self, kick: bool) {
+        let walls_changed = match &self.near_for {
+            Some(keys) => {
+                keys.len() != self.walls.len()
+                    || keys
+                        .iter()
+                        .zip(&self.walls)
+                        .any(|(k, w)| *k != WallKey::of(w))
+            }
+            None => true,
+        };
+        if walls_changed || self.near_walls.len() != self.particles.len() {
+            self.refresh_near_walls();
+        }
         let dt = self.settings.time_step;
+        let serial = rayon::current_num_threads() == 1;
         let nl = &mut self.neighbors;
-        self.pair_out
-            .resize(nl.pairs.len(), ContactForce::default());
+        let n_pairs = nl.pairs.len();
+        if self.pair_list_seen != Some(nl.rebuilds) || self.pair_out.len() != n_pairs {
+            // a new list: pair indices changed, start from all-zero slots
+            self.pair_out.clear();
+            self.pair_out.resize(n_pairs, PairOut::default());
+            self.pair_touch.clear();
+            self.pair_touch.resize(n_pairs, 0);
+            self.pair_list_seen = Some(nl.rebuilds);
+        }
         let params = *self.contact.get(PairKind::SphereSphere);
         let p = &self.particles;
         let pairs = &nl.pairs;
-        nl.shear
-            .par_chunks_mut(CHUNK)
-            .zip(self.pair_out.par_chunks_mut(CHUNK))
-            .enumerate()
-            .for_each(|(c, (shear, out))| {
-                pair_chunk(p, &pairs[c * CHUNK..], shear, out, &params, dt);
-            });
+        let out = &mut self.pair_out[..n_pairs];
+        if serial {
+            // one thread: sum the pair forces straight into per-sphere accumulators, in pair
+            // order, which is the order the parallel gather sums them in (see pair_scatter)
+            self.sum_force.clear();
+            self.sum_force.extend(
+                self.mass
+                    .iter()
+                    .map(|&m| gravity_force(self.settings.gravity, m)),
+            );
+            self.sum_torque.clear();
+            self.sum_torque.resize(p.len(), [0.0; 3]);
+            pair_scatter(
+                p,
+                pairs,
+                &mut nl.shear,
+                &mut self.sum_force,
+                &mut self.sum_torque,
+                &params,
+                dt,
+            );
+            // pair_out is not kept up to date here: reset it before the next parallel pass
+            self.pair_list_seen = None;
+        } else {
+            nl.shear
+                .par_chunks_mut(CHUNK)
+                .zip(out.par_chunks_mut(CHUNK))
+                .zip(self.pair_touch.par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(c, ((shear, out), touch))| {
+                    pair_chunk(p, &pairs[c * CHUNK..], shear, out, touch, &params, dt);
+                });
+        }
 
         let n_walls = self.walls.len().max(1);
-        let walls = &self.walls;
-        let contact = &self.contact;
-        let gravity = self.settings.gravity;
-        let start = &nl.start;
-        let entries = &nl.entries;
-        let pair_out = &self.pair_out;
-        let position = &self.particles.position;
-        let radius = &self.particles.radius;
-        let inv_mass = &self.particles.inv_mass;
-        let inv_inertia = &self.particles.inv_inertia;
-        let half = if kick { 0.5 * dt } else { 0.0 };
-        self.particles
-            .force
-            .par_chunks_mut(CHUNK)
-            .zip(self.particles.torque.par_chunks_mut(CHUNK))
-            .zip(self.particles.velocity.par_chunks_mut(CHUNK))
-            .zip(self.particles.spin.par_chunks_mut(CHUNK))
-            .zip(self.wall_shear.par_chunks_mut(CHUNK * n_walls))
-            .enumerate()
-            .for_each(|(c, ((((force, torque), velocity), spin), wall_shear))| {
-                for k in 0..force.len() {
-                    let slot = c * CHUNK + k;
-                    let mut f = scale(gravity, 1.0 / inv_mass[slot]);
-                    let mut t = [0.0; 3];
-                    for &e in &entries[start[slot] as usize..start[slot + 1] as usize] {
-                        let out = &pair_out[(e >> 1) as usize];
-                        if e & 1 == 0 {
-                            f = add(f, out.force);
-                            t = add(t, out.torque_first);
-                        } else {
-                            f = sub(f, out.force);
-                            t = add(t, out.torque_second);
-                        }
-                    }
-                    for (w, wall) in walls.iter().enumerate() {
-                        let shear = &mut wall_shear[k * n_walls + w];
-                        let Some(touch) =
-                            wall_contact(wall, position[slot], radius[slot], velocity[k], spin[k])
-                        else {
-                            *shear = [0.0; 3];
-                            continue;
-                        };
-                        let out = contact_force(&touch, contact.get(wall.kind), shear, dt);
-                        f = add(f, out.force);
-                        t = add(t, out.torque_first);
-                    }
-                    // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
-                    velocity[k] = add(velocity[k], scale(sub(f, force[k]), half * inv_mass[slot]));
-                    spin[k] = add(spin[k], scale(sub(t, torque[k]), half * inv_inertia[slot]));
-                    force[k] = f;
-                    torque[k] = t;
-                }
-            });
+        let Particles {
+            position,
+            radius,
+            inv_mass,
+            inv_inertia,
+            force,
+            torque,
+            velocity,
+            spin,
+            ..
+        } = &mut self.particles;
+        self.planes.clear();
+        self.planes
+            .extend(self.walls.iter().enumerate().map(|(w, wall)| Plane {
+                origin: wall.origin,
+                normal: wall.normal,
+                floor: if wall.active { 0.0 } else { f64::INFINITY },
+                wall: w,
+            }));
+        let ctx = Gather {
+            walls: &self.walls,
+            planes: &self.planes,
+            near_walls: &self.near_walls,
+            sums: None,
+            contact: &self.contact,
+            gravity: self.settings.gravity,
+            start: &nl.start,
+            entries: &nl.entries,
+            pair_out: &self.pair_out,
+            position,
+            radius,
+            mass: &self.mass,
+            inv_mass,
+            inv_inertia,
+            half: if kick { 0.5 * dt } else { 0.0 },
+            dt,
+            n_walls,
+        };
+        if serial {
+            let ctx = Gather {
+                sums: Some((&self.sum_force, &self.sum_torque)),
+                ..ctx
+            };
+            ctx.chunk(0, force, torque, velocity, spin, &mut self.wall_shear);
+        } else {
+            force
+                .par_chunks_mut(CHUNK)
+                .zip(torque.par_chunks_mut(CHUNK))
+                .zip(velocity.par_chunks_mut(CHUNK))
+                .zip(spin.par_chunks_mut(CHUNK))
+                .zip(self.wall_shear.par_chunks_mut(CHUNK * n_walls))
+                .enumerate()
+                .for_each(|(c, ((((force, torque), velocity), spin), wall_shear))| {
+                    ctx.chunk(c * CHUNK, force, torque, velocity, spin, wall_shear);
+                });
+        }
+    }
+
+    /// First half of velocity Verlet, x += dt (v + dt/2 F/m), leaving in `velocity` (and `spin`)
+    /// the prediction v + dt F/m of the end-of-step velocity that the velocity-dependent forces
+    /// (dashpots, tangential spring) use; [`Simulation::compute_forces`] corrects it with the new
+    /// force to the velocity-Verlet value v + dt/2 (F_old + F_new)/m.
+    ///
+    /// Evaluating the dashpots at the half-step velocity instead would lag them by dt/2 and bias
+    /// the restitution by about 0.5 % at dt = tau/50.
+    ///
+    /// Also decides whether the list must be rebuilt (some sphere moved more than half the skin
+    /// or left the keep region): an OR over spheres, so independent of the thread count.
+    fn kick_drift(&mut self, dt: f64) {
+        let p = &mut self.particles;
+        let reference = &self.neighbors.reference;
+        if reference.len() != p.len() {
+            self.rebuild_due = true;
+        }
+        let ctx = Drift {
+            half: 0.5 * dt,
+            dt,
+            force: &p.force,
+            torque: &p.torque,
+            inv_mass: &p.inv_mass,
+            inv_inertia: &p.inv_inertia,
+            reference: if reference.len() == p.position.len() {
+                reference
+            } else {
+                &[]
+            },
+            limit: 0.25 * self.neighbors.skin * self.neighbors.skin,
+            keep: self.settings.keep_region,
+        };
+        let due = if rayon::current_num_threads() == 1 {
+            ctx.chunk(0, &mut p.position, &mut p.velocity, &mut p.spin)
+        } else {
+            p.position
+                .par_chunks_mut(CHUNK)
+                .zip(p.velocity.par_chunks_mut(CHUNK))
+                .zip(p.spin.par_chunks_mut(CHUNK))
+                .enumerate()
+                .map(|(c, ((x, v), w))| ctx.chunk(c * CHUNK, x, v, w))
+                .reduce(|| false, |a, b| a | b)
+        };
+        self.rebuild_due |= due;
     }
 
     /// Kinetic plus gravitational potential energy (J), potential relative to the origin.
@@ -503,61 +659,360 @@ fn wall_contact(
     sphere_wall(position, radius, velocity, spin, q, wall.velocity)
 }
 
-/// First half of velocity Verlet, x += dt (v + dt/2 F/m), leaving in `velocity` (and `spin`)
-/// the prediction v + dt F/m of the end-of-step velocity that the velocity-dependent forces
-/// (dashpots, tangential spring) use; [`Simulation::compute_forces`] corrects it with the new
-/// force to the velocity-Verlet value v + dt/2 (F_old + F_new)/m.
-///
-/// Evaluating the dashpots at the half-step velocity instead would lag them by dt/2 and bias
-/// the restitution by about 0.5 % at dt = tau/50.
-fn kick_drift(p: &mut Particles, dt: f64) {
-    let half = 0.5 * dt;
-    let force = &p.force;
-    let torque = &p.torque;
-    let inv_mass = &p.inv_mass;
-    let inv_inertia = &p.inv_inertia;
-    p.position
-        .par_chunks_mut(CHUNK)
-        .zip(p.velocity.par_chunks_mut(CHUNK))
-        .zip(p.spin.par_chunks_mut(CHUNK))
-        .enumerate()
-        .for_each(|(c, ((x, v), w))| {
-            for k in 0..x.len() {
-                let s = c * CHUNK + k;
-                let kick = scale(force[s], half * inv_mass[s]);
-                let spin_kick = scale(torque[s], half * inv_inertia[s]);
-                x[k] = add(x[k], scale(add(v[k], kick), dt));
-                v[k] = add(v[k], scale(kick, 2.0));
-                w[k] = add(w[k], scale(spin_kick, 2.0));
-            }
-        });
+/// Inputs of the kick/drift pass.
+struct Drift<'a> {
+    half: f64,
+    dt: f64,
+    force: &'a [[f64; 3]],
+    torque: &'a [[f64; 3]],
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    /// Centres at the last rebuild, empty when the list is stale anyway.
+    reference: &'a [[f64; 3]],
+    limit: f64,
+    keep: Option<[[f64; 3]; 2]>,
 }
 
-/// Forces of a run of candidate pairs into their slots.
+impl Drift<'_> {
+    /// Kick and drift of the spheres from slot `first` on; true if a rebuild is due.
+    #[inline(always)]
+    fn chunk(
+        &self,
+        first: usize,
+        x: &mut [[f64; 3]],
+        v: &mut [[f64; 3]],
+        w: &mut [[f64; 3]],
+    ) -> bool {
+        let n = x.len();
+        let (v, w) = (&mut v[..n], &mut w[..n]);
+        let force = &self.force[first..first + n];
+        let torque = &self.torque[first..first + n];
+        let inv_mass = &self.inv_mass[first..first + n];
+        let inv_inertia = &self.inv_inertia[first..first + n];
+        let (dt, half) = (self.dt, self.half);
+        for k in 0..n {
+            let kick = scale(force[k], half * inv_mass[k]);
+            let spin_kick = scale(torque[k], half * inv_inertia[k]);
+            x[k] = add(x[k], scale(add(v[k], kick), dt));
+            v[k] = add(v[k], scale(kick, 2.0));
+            w[k] = add(w[k], scale(spin_kick, 2.0));
+        }
+        let mut due = false;
+        if self.reference.len() >= first + n {
+            let reference = &self.reference[first..first + n];
+            for k in 0..n {
+                let d = sub(x[k], reference[k]);
+                let d2 = dot(d, d);
+                due |= (d2 > self.limit) | d2.is_nan();
+            }
+        }
+        if let Some([lo, hi]) = self.keep {
+            for p in x.iter() {
+                for a in 0..3 {
+                    due |= !(p[a] >= lo[a] && p[a] <= hi[a]);
+                }
+            }
+        }
+        due
+    }
+}
+
+/// What `near_walls` depends on: a wall's activity, plane, and whether it moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct WallKey {
+    active: bool,
+    moving: bool,
+    origin: [f64; 3],
+    normal: [f64; 3],
+}
+
+impl WallKey {
+    fn of(w: &Wall) -> Self {
+        let moving = w.velocity != [0.0; 3];
+        WallKey {
+            active: w.active,
+            moving,
+            // a moving wall is near every sphere whatever its position
+            origin: if moving { [0.0; 3] } else { w.origin },
+            normal: w.normal,
+        }
+    }
+}
+
+/// The plane of a wall as the gather pass tests it: touching needs 0 < height < radius.
+#[derive(Debug, Clone, Copy)]
+struct Plane {
+    origin: [f64; 3],
+    normal: [f64; 3],
+    /// 0 for an active wall, +infinity for an inactive one.
+    floor: f64,
+    wall: usize,
+}
+
+/// Per-sphere force and torque sums of the pair contacts.
+type Sums<'a> = (&'a [[f64; 3]], &'a [[f64; 3]]);
+
+/// Inputs of the gather pass.
+struct Gather<'a> {
+    /// Per-sphere pair-force and torque sums already made (one thread), else summed here.
+    sums: Option<Sums<'a>>,
+    walls: &'a [Wall],
+    planes: &'a [Plane],
+    near_walls: &'a [u64],
+    contact: &'a ContactTable,
+    gravity: [f64; 3],
+    start: &'a [u32],
+    entries: &'a [u32],
+    pair_out: &'a [PairOut],
+    position: &'a [[f64; 3]],
+    radius: &'a [f64],
+    mass: &'a [f64],
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    half: f64,
+    dt: f64,
+    n_walls: usize,
+}
+
+impl Gather<'_> {
+    /// Sums of pair forces in list order, wall contacts, gravity and the second half kick of
+    /// the spheres from slot `first` on.
+    #[inline(always)]
+    fn chunk(
+        &self,
+        first: usize,
+        force: &mut [[f64; 3]],
+        torque: &mut [[f64; 3]],
+        velocity: &mut [[f64; 3]],
+        spin: &mut [[f64; 3]],
+        wall_shear: &mut [[f64; 3]],
+    ) {
+        let n_walls = self.n_walls;
+        for k in 0..force.len() {
+            let slot = first + k;
+            let (mut f, mut t) = match self.sums {
+                Some((sf, st)) => (sf[slot], st[slot]),
+                None => {
+                    let mut f = gravity_force(self.gravity, self.mass[slot]);
+                    let mut t = [0.0; 3];
+                    let range = self.start[slot] as usize..self.start[slot + 1] as usize;
+                    // slots of pairs not in contact are zero, so every entry is summed without
+                    // a branch: the force times +1 or -1 (exact), the torque of its role
+                    for &e in &self.entries[range] {
+                        let out = &self.pair_out[(e >> 1) as usize];
+                        let role = (e & 1) as usize;
+                        let sign = 1.0 - 2.0 * role as f64;
+                        f = add(f, scale(out.force, sign));
+                        t = add(t, out.torque[role]);
+                    }
+                    (f, t)
+                }
+            };
+            let pos = self.position[slot];
+            let r = self.radius[slot];
+            let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
+            let (v, w) = (velocity[k], spin[k]);
+            if self.planes.len() <= 64 {
+                let mut near = self.near_walls[slot];
+                while near != 0 {
+                    let i = near.trailing_zeros() as usize;
+                    near &= near - 1;
+                    self.wall(
+                        &self.planes[i],
+                        &mut shears[i],
+                        pos,
+                        r,
+                        v,
+                        w,
+                        &mut f,
+                        &mut t,
+                    );
+                }
+            } else {
+                for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
+                    self.wall(plane, shear, pos, r, v, w, &mut f, &mut t);
+                }
+            }
+            // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
+            velocity[k] = add(
+                velocity[k],
+                scale(sub(f, force[k]), self.half * self.inv_mass[slot]),
+            );
+            spin[k] = add(
+                spin[k],
+                scale(sub(t, torque[k]), self.half * self.inv_inertia[slot]),
+            );
+            force[k] = f;
+            torque[k] = t;
+        }
+    }
+
+    /// Contact of one sphere with one wall, added to its force `f` and torque `t`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn wall(
+        &self,
+        plane: &Plane,
+        shear: &mut [f64; 3],
+        pos: [f64; 3],
+        r: f64,
+        velocity: [f64; 3],
+        spin: [f64; 3],
+        f: &mut [f64; 3],
+        t: &mut [f64; 3],
+    ) {
+        let dt = self.dt;
+        {
+            {
+                let rel = sub(pos, plane.origin);
+                let height = dot(rel, plane.normal);
+                // inactive walls have an infinite offset and never touch
+                if !(height < r && height > plane.floor) {
+                    // same as always writing zero, but without the store in the common case
+                    if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
+                        *shear = [0.0; 3];
+                    }
+                    return;
+                }
+                let wall = &self.walls[plane.wall];
+                let Some(touch) = sphere_wall(
+                    pos,
+                    r,
+                    velocity,
+                    spin,
+                    wall.closest_point(pos),
+                    wall.velocity,
+                ) else {
+                    *shear = [0.0; 3];
+                    return;
+                };
+                let out = contact_force(&touch, self.contact.get(wall.kind), shear, dt);
+                *f = add(*f, out.force);
+                *t = add(*t, out.torque_first);
+            }
+        }
+    }
+}
+
+/// One thread: the forces of all candidate pairs, summed in pair order into `sum_force` (which
+/// starts at [`gravity_force`]) and `sum_torque` (starting at +0.0). For each sphere this is
+/// the sequence of additions the parallel gather makes, bit for bit: the gather adds, in pair
+/// order, F (first sphere) or F * -1 (second; x + F * -1 == x - F exactly) and the torque,
+/// and for a pair not in contact the zero slot, i.e. +0.0 or -0.0. Adding a signed zero can
+/// only turn a -0.0 sum into +0.0, and in round-to-nearest a sum is -0.0 only if every term
+/// so far was -0.0; as both sums start from values that are not -0.0, those additions are
+/// no-ops and are skipped here.
+fn pair_scatter(
+    p: &Particles,
+    pairs: &[neighbor::Pair],
+    shear: &mut [[f64; 3]],
+    sum_force: &mut [[f64; 3]],
+    sum_torque: &mut [[f64; 3]],
+    params: &crate::contact::PairParams,
+    dt: f64,
+) {
+    let n = shear.len();
+    let pairs = &pairs[..n];
+    let (position, radius) = (&p.position[..], &p.radius[..]);
+    let (velocity, spin) = (&p.velocity[..], &p.spin[..]);
+    for k in 0..n {
+        let (i, j) = (pairs[k].i as usize, pairs[k].j as usize);
+        let (pi, pj) = (position[i], position[j]);
+        let d = sub(pj, pi);
+        let reach = radius[i] + radius[j];
+        let touch = if dot(d, d) >= reach * reach {
+            None
+        } else {
+            sphere_sphere(
+                pi,
+                pj,
+                radius[i],
+                radius[j],
+                velocity[i],
+                velocity[j],
+                spin[i],
+                spin[j],
+            )
+        };
+        match touch {
+            Some(c) => {
+                let cf = contact_force(&c, params, &mut shear[k], dt);
+                sum_force[i] = add(sum_force[i], cf.force);
+                sum_force[j] = sub(sum_force[j], cf.force);
+                sum_torque[i] = add(sum_torque[i], cf.torque_first);
+                sum_torque[j] = add(sum_torque[j], cf.torque_second);
+            }
+            None => shear[k] = [0.0; 3],
+        }
+    }
+}
+
+/// Gravity force m g of a sphere, with -0.0 components made +0.0 (so that the force sums of
+/// the one- and many-thread paths agree bit for bit; see [`pair_scatter`]).
+#[inline(always)]
+fn gravity_force(gravity: [f64; 3], mass: f64) -> [f64; 3] {
+    add(scale(gravity, mass), [0.0; 3])
+}
+
+/// Force on the first sphere of a pair and the torques on both (index 0 first, 1 second).
+#[derive(Debug, Clone, Copy, Default)]
+struct PairOut {
+    force: [f64; 3],
+    torque: [[f64; 3]; 2],
+}
+
+/// Forces of a run of candidate pairs into their slots; `touch` marks the pairs in contact,
+/// the slots of the others are (kept) zero.
 fn pair_chunk(
     p: &Particles,
     pairs: &[neighbor::Pair],
     shear: &mut [[f64; 3]],
-    out: &mut [ContactForce],
+    out: &mut [PairOut],
+    touch: &mut [u8],
     params: &crate::contact::PairParams,
     dt: f64,
 ) {
-    for k in 0..shear.len() {
+    let n = shear.len();
+    let (pairs, out, touch) = (&pairs[..n], &mut out[..n], &mut touch[..n]);
+    let (position, radius) = (&p.position[..], &p.radius[..]);
+    let (velocity, spin) = (&p.velocity[..], &p.spin[..]);
+    for k in 0..n {
         let (i, j) = (pairs[k].i as usize, pairs[k].j as usize);
+        let (pi, pj) = (position[i], position[j]);
+        let d = sub(pj, pi);
+        let reach = radius[i] + radius[j];
+        if dot(d, d) >= reach * reach {
+            shear[k] = [0.0; 3];
+            if touch[k] != 0 {
+                out[k] = PairOut::default();
+                touch[k] = 0;
+            }
+            continue;
+        }
         match sphere_sphere(
-            p.position[i],
-            p.position[j],
-            p.radius[i],
-            p.radius[j],
-            p.velocity[i],
-            p.velocity[j],
-            p.spin[i],
-            p.spin[j],
+            pi,
+            pj,
+            radius[i],
+            radius[j],
+            velocity[i],
+            velocity[j],
+            spin[i],
+            spin[j],
         ) {
-            Some(c) => out[k] = contact_force(&c, params, &mut shear[k], dt),
+            Some(c) => {
+                let cf = contact_force(&c, params, &mut shear[k], dt);
+                out[k] = PairOut {
+                    force: cf.force,
+                    torque: [cf.torque_first, cf.torque_second],
+                };
+                touch[k] = 1;
+            }
             None => {
                 shear[k] = [0.0; 3];
-                out[k] = ContactForce::default();
+                if touch[k] != 0 {
+                    out[k] = PairOut::default();
+                    touch[k] = 0;
+                }
             }
         }
     }
