@@ -27,12 +27,23 @@ pub fn load_scene(path: Option<&Path>, angle: Option<f64>) -> Result<Scene> {
 pub fn parse_friction(text: &str) -> Result<[f64; 3]> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 3 {
-        return Err(Error::config("--friction", format!("`{text}` must be three numbers f_ss,f_sb,f_sw")));
+        return Err(Error::config(
+            "--friction",
+            format!("`{text}` must be three numbers f_ss,f_sb,f_sw"),
+        ));
     }
     let mut f = [0.0; 3];
     for (k, p) in parts.iter().enumerate() {
-        f[k] = p.parse().map_err(|_| Error::config(format!("--friction ({})", PairKind::ALL[k].name()), format!("`{p}` is not a number")))?;
-        crate::contact::validate_friction(&format!("--friction ({})", PairKind::ALL[k].name()), f[k])?;
+        f[k] = p.parse().map_err(|_| {
+            Error::config(
+                format!("--friction ({})", PairKind::ALL[k].name()),
+                format!("`{p}` is not a number"),
+            )
+        })?;
+        crate::contact::validate_friction(
+            &format!("--friction ({})", PairKind::ALL[k].name()),
+            f[k],
+        )?;
     }
     Ok(f)
 }
@@ -87,15 +98,34 @@ pub fn contact_text(scene: &Scene) -> String {
     let (rows, dt) = contact_rows(scene);
     let mut s = format!(
         "{:<14} {:>11} {:>10} {:>8} {:>10} {:>6} {:>6} {:>13} {:>11}\n",
-        "pair", "k_n [N/m]", "c_n [Ns/m]", "zeta", "tau [s]", "e", "f", "k_t(mg) [N/m]", "dt_max [s]"
+        "pair",
+        "k_n [N/m]",
+        "c_n [Ns/m]",
+        "zeta",
+        "tau [s]",
+        "e",
+        "f",
+        "k_t(mg) [N/m]",
+        "dt_max [s]"
     );
     for r in rows {
         s += &format!(
             "{:<14} {:>11.4e} {:>10.4} {:>8.5} {:>10.4e} {:>6.3} {:>6.3} {:>13.4e} {:>11.3e}\n",
-            r.kind.name(), r.normal_stiffness, r.normal_damping, r.damping_ratio, r.contact_time, r.restitution, r.friction, r.tangential_stiffness_at_weight, r.max_time_step
+            r.kind.name(),
+            r.normal_stiffness,
+            r.normal_damping,
+            r.damping_ratio,
+            r.contact_time,
+            r.restitution,
+            r.friction,
+            r.tangential_stiffness_at_weight,
+            r.max_time_step
         );
     }
-    s += &format!("time step: {dt:.4e} s (shortest contact duration / {})\n", crate::flume::STEPS_PER_CONTACT);
+    s += &format!(
+        "time step: {dt:.4e} s (shortest contact duration / {})\n",
+        crate::flume::STEPS_PER_CONTACT
+    );
     s
 }
 
@@ -115,14 +145,27 @@ pub fn import_lammps(input: &Path, out: &Path, scene: &Scene) -> Result<usize> {
 }
 
 /// `flumecal simulate`: a forward run into `out`, with an A(t)/A0 plot (against `data` if given).
-pub fn simulate(scene: &Scene, packing_path: &Path, options: &ForwardOptions, out: &Path, data: Option<&Path>, quiet: bool) -> Result<Summary> {
+pub fn simulate(
+    scene: &Scene,
+    packing_path: &Path,
+    options: &ForwardOptions,
+    out: &Path,
+    data: Option<&Path>,
+    quiet: bool,
+) -> Result<Summary> {
     let measured = data.map(curve::read_area_curve).transpose()?;
     let packing = packing::read(packing_path, scene)?;
     let result = simulate::run_forward(scene, &packing, packing_path, options, out, quiet);
     // the plot is drawn from what was written, also after a failure
     let area = read_area_samples(&out.join("area.csv"))?;
     let measured_points = measured.as_ref().map(|c| c.points());
-    crate::plot::plot_area(&out.join("area.svg"), &area, measured_points.as_deref(), None, &format!("A(t)/A0, {} degrees", scene.angle))?;
+    crate::plot::plot_area(
+        &out.join("area.svg"),
+        &area,
+        measured_points.as_deref(),
+        None,
+        &format!("A(t)/A0, {} degrees", scene.angle),
+    )?;
     result
 }
 
@@ -132,28 +175,48 @@ pub fn read_area_samples(path: &Path) -> Result<Vec<(f64, f64)>> {
         return Ok(Vec::new());
     }
     let t = crate::io::read_table(path, &["t", "area_ratio"], &["in_reservoir", "count_ratio"])?;
-    let (ct, ca) = (t.column("t").unwrap_or(0), t.column("area_ratio").unwrap_or(1));
+    let (ct, ca) = (
+        t.column("t").unwrap_or(0),
+        t.column("area_ratio").unwrap_or(1),
+    );
     Ok(t.rows.iter().map(|(_, r)| (r[ct], r[ca])).collect())
 }
 
 /// `flumecal profiles`: depth profiles from a run's frames, optionally against measurements.
-pub fn profiles(run: &Path, settings: &profiles::ProfileSettings, data: Option<&Path>, out: &Path) -> Result<Vec<PathBuf>> {
+pub fn profiles(
+    run: &Path,
+    settings: &profiles::ProfileSettings,
+    data: Option<&Path>,
+    out: &Path,
+) -> Result<Vec<PathBuf>> {
     let measured = data.map(profiles::read_measured_profiles).transpose()?;
     let settings = match &measured {
         Some(m) => settings.clone().including(m),
         None => settings.clone(),
     };
     let rows = profiles::simulated_profiles(run, &settings)?;
-    let comparison = measured.as_ref().map(|m| profiles::compare_profiles(&rows, m));
+    let comparison = measured
+        .as_ref()
+        .map(|m| profiles::compare_profiles(&rows, m));
     let mut files = profiles::write_profiles_csv(out, &rows, comparison.as_deref())?;
     let svg = out.join("profiles.svg");
-    crate::plot::plot_profiles(&svg, &rows, measured.as_deref(), "bulk velocity depth profiles")?;
+    crate::plot::plot_profiles(
+        &svg,
+        &rows,
+        measured.as_deref(),
+        "bulk velocity depth profiles",
+    )?;
     files.push(svg);
     Ok(files)
 }
 
 /// `flumecal trajectories`: follows tracers through a run's frames.
-pub fn trajectories(run: &Path, tracers: &Path, settings: &trajectories::TrajectorySettings, out: &Path) -> Result<Vec<PathBuf>> {
+pub fn trajectories(
+    run: &Path,
+    tracers: &Path,
+    settings: &trajectories::TrajectorySettings,
+    out: &Path,
+) -> Result<Vec<PathBuf>> {
     let tracers = trajectories::read_tracers(tracers)?;
     let tracks = trajectories::follow_tracers(&run.join("frames"), &tracers, settings)?;
     let mut files = trajectories::write_trajectories_csv(out, &tracks)?;
@@ -166,27 +229,64 @@ pub fn trajectories(run: &Path, tracers: &Path, settings: &trajectories::Traject
 /// The best friction (f_ss, f_sb, f_sw) of a calibration report.json.
 pub fn friction_from_report(path: &Path) -> Result<[f64; 3]> {
     let text = crate::io::read_text(path)?;
-    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::input(path, e.line(), "report", e.to_string()))?;
-    let best = value.pointer("/best/friction").and_then(|v| v.as_array()).ok_or_else(|| Error::input(path, 0, "best.friction", "missing: is this a flumecal calibration report.json?"))?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| Error::input(path, e.line(), "report", e.to_string()))?;
+    let best = value
+        .pointer("/best/friction")
+        .and_then(|v| v.as_array())
+        .ok_or_else(|| {
+            Error::input(
+                path,
+                0,
+                "best.friction",
+                "missing: is this a flumecal calibration report.json?",
+            )
+        })?;
     let f: Vec<f64> = best.iter().filter_map(|v| v.as_f64()).collect();
     if f.len() != 3 {
-        return Err(Error::input(path, 0, "best.friction", "must hold three numbers f_ss, f_sb, f_sw"));
+        return Err(Error::input(
+            path,
+            0,
+            "best.friction",
+            "must hold three numbers f_ss, f_sb, f_sw",
+        ));
     }
     Ok([f[0], f[1], f[2]])
 }
 
 /// `flumecal calibrate`: assembles and validates the configuration, then calibrates.
-pub fn calibrate(angles: &[f64], data: &[PathBuf], config: Option<&Path>, out: &Path, workers: Option<usize>, quiet: bool) -> Result<crate::calibrate::Report> {
+pub fn calibrate(
+    angles: &[f64],
+    data: &[PathBuf],
+    config: Option<&Path>,
+    out: &Path,
+    workers: Option<usize>,
+    quiet: bool,
+) -> Result<crate::calibrate::Report> {
     use crate::calibrate::config::{CalibrationConfig, Target};
     let mut cfg = match config {
         Some(p) => CalibrationConfig::from_file(p)?,
         None => CalibrationConfig::default(),
     };
     if angles.len() != data.len() {
-        return Err(Error::config("--angle/--data", format!("{} angles but {} data files: give one --data after each --angle", angles.len(), data.len())));
+        return Err(Error::config(
+            "--angle/--data",
+            format!(
+                "{} angles but {} data files: give one --data after each --angle",
+                angles.len(),
+                data.len()
+            ),
+        ));
     }
     if !angles.is_empty() {
-        cfg.targets = angles.iter().zip(data).map(|(&angle, d)| Target { angle, data: d.clone() }).collect();
+        cfg.targets = angles
+            .iter()
+            .zip(data)
+            .map(|(&angle, d)| Target {
+                angle,
+                data: d.clone(),
+            })
+            .collect();
     }
     if let Some(w) = workers {
         cfg.search.workers = w;

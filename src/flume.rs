@@ -221,7 +221,10 @@ fn positive(field: &str, value: f64, unit: &str) -> Result<()> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(Error::config(field, format!("{value} must be a positive number of {unit}")))
+        Err(Error::config(
+            field,
+            format!("{value} must be a positive number of {unit}"),
+        ))
     }
 }
 
@@ -256,7 +259,10 @@ impl Scene {
         positive("reservoir.height", self.reservoir.height, "metres")?;
         positive("reservoir.width", self.reservoir.width, "metres")?;
         if !(self.downstream_length.is_finite() && self.downstream_length >= 0.0) {
-            return Err(Error::config("downstream_length", "must be a length >= 0 m"));
+            return Err(Error::config(
+                "downstream_length",
+                "must be a length >= 0 m",
+            ));
         }
         positive("spheres.diameter", self.spheres.diameter, "metres")?;
         let d = self.spheres.diameter;
@@ -288,14 +294,20 @@ impl Scene {
             }
         }
         if !(self.max_overlap > 0.0 && self.max_overlap <= 0.5) {
-            return Err(Error::config("max_overlap", "must lie in (0, 0.5] (a fraction of the diameter)"));
+            return Err(Error::config(
+                "max_overlap",
+                "must lie in (0, 0.5] (a fraction of the diameter)",
+            ));
         }
         if let Some(v) = self.gate.lift_speed {
             positive("gate.lift_speed", v, "m/s")?;
         }
         let s = &self.settle;
         if !(s.pour_fraction > 0.05 && s.pour_fraction <= 0.35) {
-            return Err(Error::config("settle.pour_fraction", "must lie in (0.05, 0.35]"));
+            return Err(Error::config(
+                "settle.pour_fraction",
+                "must lie in (0.05, 0.35]",
+            ));
         }
         if !(0.0..=0.5).contains(&s.level_margin) {
             return Err(Error::config("settle.level_margin", "must lie in [0, 0.5]"));
@@ -387,10 +399,34 @@ impl Scene {
         let w = r.width;
         let h = wall_height;
         vec![
-            Wall::rectangle("base", PairKind::SphereBase, Vector3::zeros(), ez * w, ex * length),
-            Wall::rectangle("sidewall z=0", PairKind::SphereWall, Vector3::zeros(), ex * length, ey * h),
-            Wall::rectangle("sidewall z=W", PairKind::SphereWall, ez * w, ey * h, ex * length),
-            Wall::rectangle("rear wall", PairKind::SphereWall, Vector3::zeros(), ey * h, ez * w),
+            Wall::rectangle(
+                "base",
+                PairKind::SphereBase,
+                Vector3::zeros(),
+                ez * w,
+                ex * length,
+            ),
+            Wall::rectangle(
+                "sidewall z=0",
+                PairKind::SphereWall,
+                Vector3::zeros(),
+                ex * length,
+                ey * h,
+            ),
+            Wall::rectangle(
+                "sidewall z=W",
+                PairKind::SphereWall,
+                ez * w,
+                ey * h,
+                ex * length,
+            ),
+            Wall::rectangle(
+                "rear wall",
+                PairKind::SphereWall,
+                Vector3::zeros(),
+                ey * h,
+                ez * w,
+            ),
             Wall::rectangle("gate", PairKind::SphereWall, ex * r.length, ez * w, ey * h),
         ]
     }
@@ -456,7 +492,12 @@ mod tests {
         let s: Scene = parse_toml(p, "angle = 75\n").unwrap();
         let e = s.validate().unwrap_err().to_string();
         assert!(e.contains("angle") && e.contains("75"), "{e}");
-        let s: Scene = parse_toml(p, "[pairs.sphere_base]\nrestitution = 0.8\nfriction = -1\n").unwrap();
-        assert!(s.validate().unwrap_err().to_string().contains("pairs.sphere_base.friction"));
+        let s: Scene =
+            parse_toml(p, "[pairs.sphere_base]\nrestitution = 0.8\nfriction = -1\n").unwrap();
+        assert!(s
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("pairs.sphere_base.friction"));
     }
 }

@@ -12,6 +12,8 @@
 //! - [`engine`]: the soft-sphere DEM engine (neighbour lists, contact forces, integration);
 //! - [`io`]: atomic writes, strict CSV tables, locks, the Ctrl-C flag.
 #![warn(missing_docs)]
+// Loops over the three friction coefficients or the three axes read best with an index.
+#![allow(clippy::needless_range_loop)]
 
 pub mod calibrate;
 pub mod commands;

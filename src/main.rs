@@ -171,12 +171,23 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let scene = commands::load_scene(config.as_deref(), None)?;
             if json {
                 let (rows, dt) = commands::contact_rows(&scene);
-                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "pairs": rows, "time_step": dt }))?);
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(
+                        &serde_json::json!({ "pairs": rows, "time_step": dt })
+                    )?
+                );
             } else {
                 print!("{}", commands::contact_text(&scene));
             }
         }
-        Command::Fill { angle, seed, out, scene, quiet } => {
+        Command::Fill {
+            angle,
+            seed,
+            out,
+            scene,
+            quiet,
+        } => {
             let scene = commands::load_scene(scene.as_deref(), angle)?;
             let record = commands::fill(&scene, seed, &out, quiet)?;
             println!(
@@ -193,8 +204,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {} ({n} spheres)", out.display());
         }
         Command::Simulate {
-            angle, packing, friction, report, until, out, scene, sample_interval, ptv_times, ptv_interval,
-            frame_interval, vtk_interval, data, no_frames, no_early_stop, quiet,
+            angle,
+            packing,
+            friction,
+            report,
+            until,
+            out,
+            scene,
+            sample_interval,
+            ptv_times,
+            ptv_interval,
+            frame_interval,
+            vtk_interval,
+            data,
+            no_frames,
+            no_early_stop,
+            quiet,
         } => {
             let mut scene = commands::load_scene(scene.as_deref(), angle)?;
             if let Some(f) = friction {
@@ -225,20 +250,48 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 s.stop
             );
         }
-        Command::Calibrate { angle, data, config, out, workers, quiet } => {
-            let report = commands::calibrate(&angle, &data, config.as_deref(), &out, workers, quiet)?;
+        Command::Calibrate {
+            angle,
+            data,
+            config,
+            out,
+            workers,
+            quiet,
+        } => {
+            let report =
+                commands::calibrate(&angle, &data, config.as_deref(), &out, workers, quiet)?;
             print!("{}", flumecal::calibrate::summary_text(&report));
             println!("report: {}", out.join("report.json").display());
         }
-        Command::Profiles { run, x, t, data, out } => {
-            let settings = ProfileSettings { xs: x, times: t, ..Default::default() };
+        Command::Profiles {
+            run,
+            x,
+            t,
+            data,
+            out,
+        } => {
+            let settings = ProfileSettings {
+                xs: x,
+                times: t,
+                ..Default::default()
+            };
             for f in commands::profiles(&run, &settings, data.as_deref(), &out)? {
                 println!("wrote {}", f.display());
             }
         }
-        Command::Trajectories { run, tracers, until, out } => {
-            let settings = TrajectorySettings { until, ..Default::default() };
-            for f in commands::trajectories(&run, &tracers, &settings, &out).context("trajectories")? {
+        Command::Trajectories {
+            run,
+            tracers,
+            until,
+            out,
+        } => {
+            let settings = TrajectorySettings {
+                until,
+                ..Default::default()
+            };
+            for f in
+                commands::trajectories(&run, &tracers, &settings, &out).context("trajectories")?
+            {
                 println!("wrote {}", f.display());
             }
         }

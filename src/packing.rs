@@ -81,12 +81,25 @@ impl Packing {
             let tol = OVERLAP_TOLERANCE * d;
             let rad = 0.5 * d;
             if *d <= 0.0 {
-                return Err(Error::input(file, line(k), "d", "diameter must be positive"));
+                return Err(Error::input(
+                    file,
+                    line(k),
+                    "d",
+                    "diameter must be positive",
+                ));
             }
             let checks = [
-                ("x", c[0] - rad >= -tol && c[0] + rad <= r.length + tol, format!("0 to {} m (the reservoir length)", r.length)),
+                (
+                    "x",
+                    c[0] - rad >= -tol && c[0] + rad <= r.length + tol,
+                    format!("0 to {} m (the reservoir length)", r.length),
+                ),
                 ("y", c[1] - rad >= -tol, "above the base y = 0".to_string()),
-                ("z", c[2] - rad >= -tol && c[2] + rad <= r.width + tol, format!("0 to {} m (the reservoir width)", r.width)),
+                (
+                    "z",
+                    c[2] - rad >= -tol && c[2] + rad <= r.width + tol,
+                    format!("0 to {} m (the reservoir width)", r.width),
+                ),
             ];
             for (field, ok, range) in checks {
                 if !ok {
@@ -184,7 +197,12 @@ pub fn parse(path: &Path, text: &str, scene: &Scene) -> Result<Packing> {
     let mut packing = Packing::default();
     for (line, row) in &table.rows {
         if row[d] <= 0.0 {
-            return Err(Error::input(path, *line, "d", format!("diameter {} must be positive", row[d])));
+            return Err(Error::input(
+                path,
+                *line,
+                "d",
+                format!("diameter {} must be positive", row[d]),
+            ));
         }
         packing.centres.push([row[x], row[y], row[z]]);
         packing.diameters.push(row[d]);
@@ -212,11 +230,22 @@ pub fn read_record(path: &Path) -> Result<Option<PackingRecord>> {
 pub fn import_lammps(path: &Path) -> Result<Packing> {
     let text = io::read_text(path)?;
     let mut lines = text.lines().enumerate().map(|(k, l)| (k + 1, l));
-    let Some((atoms_line, header)) = lines.find(|(_, l)| l.trim_start().starts_with("Atoms")) else {
-        return Err(Error::input(path, 0, "Atoms", "no `Atoms` section in the data file"));
+    let Some((atoms_line, header)) = lines.find(|(_, l)| l.trim_start().starts_with("Atoms"))
+    else {
+        return Err(Error::input(
+            path,
+            0,
+            "Atoms",
+            "no `Atoms` section in the data file",
+        ));
     };
-    if !(header.contains("sphere") || !header.contains('#')) {
-        return Err(Error::input(path, atoms_line, "Atoms", "expected atom style `sphere` (id type diameter density x y z)"));
+    if header.contains('#') && !header.contains("sphere") {
+        return Err(Error::input(
+            path,
+            atoms_line,
+            "Atoms",
+            "expected atom style `sphere` (id type diameter density x y z)",
+        ));
     }
     let mut packing = Packing::default();
     let mut started = false;
@@ -234,7 +263,15 @@ pub fn import_lammps(path: &Path) -> Result<Packing> {
         started = true;
         let fields: Vec<&str> = l.split_whitespace().collect();
         if fields.len() < 7 {
-            return Err(Error::input(path, line, "Atoms", format!("{} columns where `id type diameter density x y z` needs 7", fields.len())));
+            return Err(Error::input(
+                path,
+                line,
+                "Atoms",
+                format!(
+                    "{} columns where `id type diameter density x y z` needs 7",
+                    fields.len()
+                ),
+            ));
         }
         let names = ["id", "type", "diameter", "density", "x", "y", "z"];
         let mut v = [0.0; 7];
@@ -243,7 +280,14 @@ pub fn import_lammps(path: &Path) -> Result<Packing> {
                 .parse::<f64>()
                 .ok()
                 .filter(|x| x.is_finite())
-                .ok_or_else(|| Error::input(path, line, names[k], format!("`{}` is not a finite number", fields[k])))?;
+                .ok_or_else(|| {
+                    Error::input(
+                        path,
+                        line,
+                        names[k],
+                        format!("`{}` is not a finite number", fields[k]),
+                    )
+                })?;
         }
         if v[2] <= 0.0 {
             return Err(Error::input(path, line, "diameter", "must be positive"));
@@ -253,14 +297,24 @@ pub fn import_lammps(path: &Path) -> Result<Packing> {
         packing.lines.push(line);
     }
     if packing.is_empty() {
-        return Err(Error::input(path, atoms_line, "Atoms", "the section has no atoms"));
+        return Err(Error::input(
+            path,
+            atoms_line,
+            "Atoms",
+            "the section has no atoms",
+        ));
     }
     Ok(packing)
 }
 
 /// Random sequential addition of `count` spheres (radius `radius` m) into the box
 /// [0, length] x [0, height] x [0, width] (m); `None` if it cannot place them all.
-fn random_pour(count: usize, radius: f64, size: [f64; 3], rng: &mut SplitMix64) -> Option<Vec<[f64; 3]>> {
+fn random_pour(
+    count: usize,
+    radius: f64,
+    size: [f64; 3],
+    rng: &mut SplitMix64,
+) -> Option<Vec<[f64; 3]>> {
     let d = 2.0 * radius;
     let dims = size.map(|s| ((s / d).ceil() as usize).max(1));
     let mut cells: Vec<Vec<usize>> = vec![Vec::new(); dims[0] * dims[1] * dims[2]];
@@ -300,12 +354,22 @@ fn random_pour(count: usize, radius: f64, size: [f64; 3], rng: &mut SplitMix64) 
 
 /// Settles `sim` until the mean speed is below `rest_speed` (m/s) or `max_time` (s) has passed;
 /// returns the final mean speed (m/s).
-fn settle(sim: &mut Simulation, rest_speed: f64, max_time: f64, min_time: f64, bar: &indicatif::ProgressBar) -> Result<f64> {
+fn settle(
+    sim: &mut Simulation,
+    rest_speed: f64,
+    max_time: f64,
+    min_time: f64,
+    bar: &indicatif::ProgressBar,
+) -> Result<f64> {
     let start = sim.time;
     loop {
         sim.run_until(sim.time + 0.005)?;
         let p = &sim.particles;
-        let mean = p.velocity.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).sum::<f64>()
+        let mean = p
+            .velocity
+            .iter()
+            .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
+            .sum::<f64>()
             / p.len().max(1) as f64;
         bar.set_position((sim.time * 1000.0) as u64);
         bar.set_message(format!("mean speed {mean:.2e} m/s"));
@@ -330,35 +394,72 @@ pub fn fill(scene: &Scene, seed: u64, quiet: bool) -> Result<(Packing, PackingRe
     let volume = poured as f64 * 4.0 / 3.0 * PI * radius.powi(3);
     let column = volume / (r.length * r.width * scene.settle.pour_fraction) + 2.0 * radius;
     let mut rng = SplitMix64::new(seed);
-    let centres = random_pour(poured, radius, [r.length, column, r.width], &mut rng).ok_or_else(|| {
-        Error::config("settle.pour_fraction", "could not place the spheres at this packing fraction; lower it")
-    })?;
+    let centres =
+        random_pour(poured, radius, [r.length, column, r.width], &mut rng).ok_or_else(|| {
+            Error::config(
+                "settle.pour_fraction",
+                "could not place the spheres at this packing fraction; lower it",
+            )
+        })?;
     let wall_height = r.height.max(column + 2.0 * radius);
     let mut particles = Particles::default();
     for (k, c) in centres.iter().enumerate() {
         particles.push(k as u32, *c, radius, scene.materials.sphere.density);
     }
-    let mut sim = Simulation::new(particles, scene.walls(wall_height), scene.contact_table(), scene.engine_settings())?;
+    let mut sim = Simulation::new(
+        particles,
+        scene.walls(wall_height),
+        scene.contact_table(),
+        scene.engine_settings(),
+    )?;
     let total = scene.settle.max_time * 1.3;
     let bar = crate::progress::bar((total * 1000.0) as u64, quiet, "settling (ms)");
-    settle(&mut sim, scene.settle.rest_speed, scene.settle.max_time, 0.05, &bar)?;
+    settle(
+        &mut sim,
+        scene.settle.rest_speed,
+        scene.settle.max_time,
+        0.05,
+        &bar,
+    )?;
     let first_settle = sim.time;
     // level: keep the `count` lowest spheres
     let mut order: Vec<usize> = (0..sim.len()).collect();
-    order.sort_by(|&a, &b| sim.particles.position[a][1].total_cmp(&sim.particles.position[b][1]).then(a.cmp(&b)));
+    order.sort_by(|&a, &b| {
+        sim.particles.position[a][1]
+            .total_cmp(&sim.particles.position[b][1])
+            .then(a.cmp(&b))
+    });
     let mut keep = vec![false; sim.len()];
     for &k in order.iter().take(count) {
         keep[k] = true;
     }
-    let surface_height = order.get(count.saturating_sub(1)).map_or(0.0, |&k| sim.particles.position[k][1] + radius);
+    let surface_height = order
+        .get(count.saturating_sub(1))
+        .map_or(0.0, |&k| sim.particles.position[k][1] + radius);
     let mut kept = Particles::default();
     for k in 0..sim.len() {
         if keep[k] {
-            kept.push(kept.len() as u32, sim.particles.position[k], radius, scene.materials.sphere.density);
+            kept.push(
+                kept.len() as u32,
+                sim.particles.position[k],
+                radius,
+                scene.materials.sphere.density,
+            );
         }
     }
-    let mut sim = Simulation::new(kept, scene.walls(wall_height), scene.contact_table(), scene.engine_settings())?;
-    let mean = settle(&mut sim, scene.settle.rest_speed, 0.3 * scene.settle.max_time, 0.02, &bar)?;
+    let mut sim = Simulation::new(
+        kept,
+        scene.walls(wall_height),
+        scene.contact_table(),
+        scene.engine_settings(),
+    )?;
+    let mean = settle(
+        &mut sim,
+        scene.settle.rest_speed,
+        0.3 * scene.settle.max_time,
+        0.02,
+        &bar,
+    )?;
     bar.finish_and_clear();
     let packing = Packing {
         centres: sim.particles.position.clone(),
@@ -369,7 +470,10 @@ pub fn fill(scene: &Scene, seed: u64, quiet: bool) -> Result<(Packing, PackingRe
         return Err(Error::Numerical {
             time: sim.time,
             sphere: None,
-            what: format!("{} of {count} spheres left the reservoir while settling", count - sim.len()),
+            what: format!(
+                "{} of {count} spheres left the reservoir while settling",
+                count - sim.len()
+            ),
             advice: "check the scene's walls and time step".into(),
         });
     }
@@ -403,10 +507,16 @@ mod tests {
         assert!(e.contains("p.csv:2") && e.contains("`y`"), "{e}");
         std::fs::write(&p, "x,y,z,d\n0.1,0.01,0.05,0.016\n0.105,0.01,0.05,0.016\n").unwrap();
         let e = read(&p, &scene).unwrap_err().to_string();
-        assert!(e.contains("p.csv:3") && e.contains("overlaps the sphere on line 2"), "{e}");
+        assert!(
+            e.contains("p.csv:3") && e.contains("overlaps the sphere on line 2"),
+            "{e}"
+        );
         std::fs::write(&p, "x,y,z,d\n0.5,0.01,0.05,0.016\n").unwrap();
         let e = read(&p, &scene).unwrap_err().to_string();
-        assert!(e.contains("p.csv:2") && e.contains("outside the reservoir"), "{e}");
+        assert!(
+            e.contains("p.csv:2") && e.contains("outside the reservoir"),
+            "{e}"
+        );
     }
 
     #[test]

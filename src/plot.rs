@@ -120,7 +120,7 @@ pub fn plot_area(
                 .collect();
             chart
                 .draw_series(std::iter::once(Polygon::new(outline, shade.filled())))?
-                .label("experimental range")
+                .label("spread over packing seeds")
                 .legend(move |(x, y)| {
                     Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled())
                 });

@@ -67,7 +67,11 @@ impl AreaProbe {
         self.diameters.clear();
         self.diameters.extend(p.radius.iter().map(|r| 2.0 * r));
         let area = projected_area(&p.position, &self.diameters, &self.settings);
-        let count = p.position.iter().filter(|c| c[0] < self.settings.x_max).count();
+        let count = p
+            .position
+            .iter()
+            .filter(|c| c[0] < self.settings.x_max)
+            .count();
         (area, count)
     }
 
@@ -181,7 +185,10 @@ impl ForwardOptions {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(Error::config(f, format!("{v} must be a positive number of seconds")))
+                Err(Error::config(
+                    f,
+                    format!("{v} must be a positive number of seconds"),
+                ))
             }
         };
         pos("until", self.until)?;
@@ -195,7 +202,13 @@ impl ForwardOptions {
         }
         for &t in &self.ptv_times {
             if !(t.is_finite() && t - 0.5 * self.ptv_interval >= 0.0) {
-                return Err(Error::config("ptv_times", format!("{t} s must be at least Delta_T/2 = {} s", 0.5 * self.ptv_interval)));
+                return Err(Error::config(
+                    "ptv_times",
+                    format!(
+                        "{t} s must be at least Delta_T/2 = {} s",
+                        0.5 * self.ptv_interval
+                    ),
+                ));
             }
         }
         Ok(())
@@ -285,13 +298,21 @@ struct Checkpoint {
 pub fn fingerprint<T: Serialize>(value: &T) -> String {
     use sha2::{Digest, Sha256};
     let json = serde_json::to_vec(value).expect("plain data serialises");
-    Sha256::digest(&json).iter().map(|b| format!("{b:02x}")).collect()
+    Sha256::digest(&json)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// Writes `area.csv` (t, area_ratio, in_reservoir, count_ratio).
 pub fn write_area_csv(path: &Path, samples: &[AreaSample]) -> Result<()> {
-    let rows = samples.iter().map(|s| vec![s.time, s.area_ratio, s.in_reservoir as f64, s.count_ratio]);
-    io::write_atomic(path, io::format_csv(&["t", "area_ratio", "in_reservoir", "count_ratio"], rows).as_bytes())
+    let rows = samples
+        .iter()
+        .map(|s| vec![s.time, s.area_ratio, s.in_reservoir as f64, s.count_ratio]);
+    io::write_atomic(
+        path,
+        io::format_csv(&["t", "area_ratio", "in_reservoir", "count_ratio"], rows).as_bytes(),
+    )
 }
 
 fn is_at(t: f64, target: f64, half: f64) -> bool {
@@ -301,7 +322,14 @@ fn is_at(t: f64, target: f64, half: f64) -> bool {
 /// Runs the avalanche of `scene` from `packing` and writes `area.csv`, frames, VTK snapshots,
 /// `summary.json` and checkpoints into `out`; resumes from a checkpoint of the same inputs.
 /// On failure it still writes what it had, then returns the error.
-pub fn run_forward(scene: &Scene, packing: &Packing, packing_path: &Path, options: &ForwardOptions, out: &Path, quiet: bool) -> Result<Summary> {
+pub fn run_forward(
+    scene: &Scene,
+    packing: &Packing,
+    packing_path: &Path,
+    options: &ForwardOptions,
+    out: &Path,
+    quiet: bool,
+) -> Result<Summary> {
     options.validate()?;
     let _lock = io::DirLock::acquire(out)?;
     let fp = fingerprint(&(scene, &packing.centres, &packing.diameters, options));
@@ -324,26 +352,42 @@ pub fn run_forward(scene: &Scene, packing: &Packing, packing_path: &Path, option
     let events = options.events();
     let frames_dir = out.join("frames");
     let vtk_dir = out.join("vtk");
-    let bar = crate::progress::bar((options.until * 1000.0).round() as u64, quiet, "simulating (ms)");
+    let bar = crate::progress::bar(
+        (options.until * 1000.0).round() as u64,
+        quiet,
+        "simulating (ms)",
+    );
     let wall = Instant::now();
     let steps0 = sim.steps;
     let mut last_checkpoint = Instant::now();
     let mut stop = StopReason::Until;
     let save = |sim: &Simulation, samples: &[AreaSample], probe: &AreaProbe| -> Result<()> {
         write_area_csv(&out.join("area.csv"), samples)?;
-        let c = Checkpoint { fingerprint: fp.clone(), sim: sim.clone(), samples: samples.to_vec(), probe_area0: probe.area0, probe_count0: probe.count0 };
+        let c = Checkpoint {
+            fingerprint: fp.clone(),
+            sim: sim.clone(),
+            samples: samples.to_vec(),
+            probe_area0: probe.area0,
+            probe_count0: probe.count0,
+        };
         io::write_json(&checkpoint_path, &c)
     };
     let result = drive(&mut sim, &events, |sim, t| {
         bar.set_position((t * 1000.0).round() as u64);
-        let on_grid = |interval: Option<f64>| interval.is_some_and(|v| is_at(t, (t / v).round() * v, half));
-        if on_grid(Some(options.sample_interval)) && samples.last().is_none_or(|s| s.time + half < t) {
+        let on_grid =
+            |interval: Option<f64>| interval.is_some_and(|v| is_at(t, (t / v).round() * v, half));
+        if on_grid(Some(options.sample_interval))
+            && samples.last().is_none_or(|s| s.time + half < t)
+        {
             let mut s = probe.sample(sim);
             s.time = t;
             bar.set_message(format!("A/A0 {:.3}", s.area_ratio));
             samples.push(s);
         }
-        let ptv = options.ptv_times.iter().any(|&p| is_at(t, p - 0.5 * options.ptv_interval, half) || is_at(t, p + 0.5 * options.ptv_interval, half));
+        let ptv = options.ptv_times.iter().any(|&p| {
+            is_at(t, p - 0.5 * options.ptv_interval, half)
+                || is_at(t, p + 0.5 * options.ptv_interval, half)
+        });
         if ptv || on_grid(options.frame_interval) {
             let mut frame = frame_of(sim);
             frame.time = t;
@@ -362,7 +406,11 @@ pub fn run_forward(scene: &Scene, packing: &Packing, packing_path: &Path, option
                 stop = StopReason::ReservoirEmpty;
                 return Ok(Flow::Stop);
             }
-            let still = sim.particles.velocity.iter().all(|v| v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < 1e-6);
+            let still = sim
+                .particles
+                .velocity
+                .iter()
+                .all(|v| v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < 1e-6);
             if still {
                 stop = StopReason::AtRest;
                 return Ok(Flow::Stop);
@@ -393,7 +441,8 @@ pub fn run_forward(scene: &Scene, packing: &Packing, packing_path: &Path, option
         steps: sim.steps,
         simulated_time: sim.time,
         wall_seconds: seconds,
-        particle_steps_per_second: (sim.steps - steps0) as f64 * sim.len().max(1) as f64 / seconds.max(1e-9),
+        particle_steps_per_second: (sim.steps - steps0) as f64 * sim.len().max(1) as f64
+            / seconds.max(1e-9),
         spheres,
         removed: sim.removed.len(),
         stop,
@@ -410,7 +459,8 @@ pub fn run_forward(scene: &Scene, packing: &Packing, packing_path: &Path, option
         (Err(e), _) => Err(e),
         (Ok(_), _) => {
             if checkpoint_path.exists() {
-                std::fs::remove_file(&checkpoint_path).map_err(|e| Error::io(&checkpoint_path, e))?;
+                std::fs::remove_file(&checkpoint_path)
+                    .map_err(|e| Error::io(&checkpoint_path, e))?;
             }
             Ok(summary)
         }
@@ -422,7 +472,14 @@ fn load_checkpoint(path: &Path, fingerprint: &str) -> Result<Option<Checkpoint>>
         return Ok(None);
     }
     let text = io::read_text(path)?;
-    let c: Checkpoint = serde_json::from_str(&text).map_err(|e| Error::input(path, e.line(), "checkpoint", format!("unreadable checkpoint ({e}); delete it to start afresh")))?;
+    let c: Checkpoint = serde_json::from_str(&text).map_err(|e| {
+        Error::input(
+            path,
+            e.line(),
+            "checkpoint",
+            format!("unreadable checkpoint ({e}); delete it to start afresh"),
+        )
+    })?;
     if c.fingerprint != fingerprint {
         return Err(Error::input(path, 0, "fingerprint", "this checkpoint was made with other inputs (scene, packing, friction or options); use another --out folder or delete the checkpoint"));
     }

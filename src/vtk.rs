@@ -24,7 +24,10 @@ pub fn write_vtp(path: &Path, p: &Particles, time: f64) -> Result<()> {
     s.push_str("<Points>\n");
     vec_array(&mut s, "position", &p.position);
     s.push_str("</Points>\n<PointData Scalars=\"diameter\" Vectors=\"velocity\">\n");
-    let _ = writeln!(s, "<DataArray type=\"UInt32\" Name=\"id\" format=\"ascii\">");
+    let _ = writeln!(
+        s,
+        "<DataArray type=\"UInt32\" Name=\"id\" format=\"ascii\">"
+    );
     for id in &p.id {
         let _ = write!(s, "{id} ");
     }

@@ -44,7 +44,10 @@ fn fixture() -> &'static PathBuf {
 fn config(search: Search, bounds: Bounds) -> CalibrationConfig {
     let dir = fixture();
     CalibrationConfig {
-        targets: vec![Target { angle: 19.0, data: dir.join("area.csv") }],
+        targets: vec![Target {
+            angle: 19.0,
+            data: dir.join("area.csv"),
+        }],
         scene: scene(),
         bounds,
         search,
@@ -59,7 +62,11 @@ fn twin_experiment_recovers_f_ss_and_f_sb_within_0_05() {
     // both brake the outflow and trade off against each other along a valley of equal A(t),
     // so a single curve cannot pin both (the identifiability report says so when it is
     // free). With f_sw known, f_ss and f_sb are identifiable.
-    let bounds = Bounds { f_ss: [0.08, 0.48], f_sb: [0.08, 0.48], f_sw: [0.1, 0.1] };
+    let bounds = Bounds {
+        f_ss: [0.08, 0.48],
+        f_sb: [0.08, 0.48],
+        f_sw: [0.1, 0.1],
+    };
     let search = Search {
         grid_levels: [3, 3, 1],
         nelder_mead_iterations: 10,
@@ -70,12 +77,26 @@ fn twin_experiment_recovers_f_ss_and_f_sb_within_0_05() {
     let runner = LocalPool::new(0).unwrap();
     let r = calibrate(config(search, bounds), &out, &runner, true).unwrap();
     let f = r.best.friction;
-    assert!((f[0] - TRUTH[0]).abs() < 0.05, "f_ss = {} (true {})", f[0], TRUTH[0]);
-    assert!((f[1] - TRUTH[1]).abs() < 0.05, "f_sb = {} (true {})", f[1], TRUTH[1]);
+    assert!(
+        (f[0] - TRUTH[0]).abs() < 0.05,
+        "f_ss = {} (true {})",
+        f[0],
+        TRUTH[0]
+    );
+    assert!(
+        (f[1] - TRUTH[1]).abs() < 0.05,
+        "f_sb = {} (true {})",
+        f[1],
+        TRUTH[1]
+    );
     assert_eq!(f[2], TRUTH[2]);
     // the grid did not contain the truth: the refinement found it
     assert!(r.evaluations.iter().any(|e| e.stage == Stage::NelderMead));
-    assert!(out.join("report.json").exists() && out.join("best.svg").exists() && out.join("objective.svg").exists());
+    assert!(
+        out.join("report.json").exists()
+            && out.join("best.svg").exists()
+            && out.join("objective.svg").exists()
+    );
     // rerunning reuses every evaluation: nothing is simulated again
     let again = calibrate(config(r.config.search.clone(), bounds), &out, &runner, true).unwrap();
     assert_eq!(again.reused, again.evaluations.len());
@@ -87,7 +108,8 @@ struct Faulty(LocalPool);
 
 impl Runner for Faulty {
     fn run_batch(&self, jobs: &[Job], observer: &dyn RunObserver) -> Vec<RunResult> {
-        let (bad, good): (Vec<usize>, Vec<usize>) = (0..jobs.len()).partition(|&k| jobs[k].scene.pairs.sphere_sphere.friction > 0.4);
+        let (bad, good): (Vec<usize>, Vec<usize>) =
+            (0..jobs.len()).partition(|&k| jobs[k].scene.pairs.sphere_sphere.friction > 0.4);
         let good_jobs: Vec<Job> = good.iter().map(|&k| jobs[k].clone()).collect();
         let mut results: Vec<Option<RunResult>> = vec![None; jobs.len()];
         for (k, r) in good.into_iter().zip(self.0.run_batch(&good_jobs, observer)) {
@@ -100,7 +122,10 @@ impl Runner for Faulty {
                 partial_sse: 0.0,
                 complete: false,
                 stopped_early: false,
-                failed: Some("numerical failure at t = 0.01 s (sphere 3): overlap of 9 % of the diameter".into()),
+                failed: Some(
+                    "numerical failure at t = 0.01 s (sphere 3): overlap of 9 % of the diameter"
+                        .into(),
+                ),
                 wall_seconds: 0.0,
                 steps: 0,
             };
@@ -113,8 +138,18 @@ impl Runner for Faulty {
 
 #[test]
 fn blown_up_candidates_are_recorded_as_failed_and_the_calibration_finishes() {
-    let bounds = Bounds { f_ss: [0.2, 0.5], f_sb: [0.3, 0.3], f_sw: [0.1, 0.1] };
-    let search = Search { grid_levels: [2, 1, 1], nelder_mead_starts: 0, max_evaluations: 4, window_end: Some(0.1), ..Default::default() };
+    let bounds = Bounds {
+        f_ss: [0.2, 0.5],
+        f_sb: [0.3, 0.3],
+        f_sw: [0.1, 0.1],
+    };
+    let search = Search {
+        grid_levels: [2, 1, 1],
+        nelder_mead_starts: 0,
+        max_evaluations: 4,
+        window_end: Some(0.1),
+        ..Default::default()
+    };
     let runner = Faulty(LocalPool::new(0).unwrap());
     let out = fixture().join("faulty");
     let r = calibrate(config(search.clone(), bounds), &out, &runner, true).unwrap();

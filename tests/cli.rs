@@ -47,7 +47,10 @@ fn contact_prints_constants_as_table_and_json() {
     let o = run(&["contact"]);
     assert!(o.status.success());
     let text = String::from_utf8_lossy(&o.stdout);
-    assert!(text.contains("sphere_sphere") && text.contains("k_n"), "{text}");
+    assert!(
+        text.contains("sphere_sphere") && text.contains("k_n"),
+        "{text}"
+    );
     let o = run(&["contact", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     // glass pair at 1 m/s: Hertz time 5.05e-5 s (PHYSICS.md / LAMMPS peer)
@@ -61,18 +64,59 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
     let data = dir.path().join("bad.csv");
     std::fs::write(&data, "t,area_ratio\n0,1\n0.1,0.9\n0.1,0.8\n").unwrap();
     let out = dir.path().join("out");
-    let o = run(&["calibrate", "--angle", "19", "--data", data.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]);
+    let o = run(&[
+        "calibrate",
+        "--angle",
+        "19",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("bad.csv:4: field `t`"), "{}", stderr(&o));
-    let o = run(&["calibrate", "--angle", "75", "--data", data.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(
+        stderr(&o).contains("bad.csv:4: field `t`"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&[
+        "calibrate",
+        "--angle",
+        "75",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("angle") && stderr(&o).contains("75"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("angle") && stderr(&o).contains("75"),
+        "{}",
+        stderr(&o)
+    );
     let scene = dir.path().join("scene.toml");
-    std::fs::write(&scene, "angle = 19\n[spheres]\ndiameter = 0.016\ncolour = \"red\"\n").unwrap();
+    std::fs::write(
+        &scene,
+        "angle = 19\n[spheres]\ndiameter = 0.016\ncolour = \"red\"\n",
+    )
+    .unwrap();
     let o = run(&["contact", "--config", scene.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("scene.toml:4") && stderr(&o).contains("colour"), "{}", stderr(&o));
-    let o = run(&["simulate", "--packing", "nowhere.csv", "--friction", "0.3,3,0.1", "--out", out.to_str().unwrap()]);
+    assert!(
+        stderr(&o).contains("scene.toml:4") && stderr(&o).contains("colour"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&[
+        "simulate",
+        "--packing",
+        "nowhere.csv",
+        "--friction",
+        "0.3,3,0.1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("friction"), "{}", stderr(&o));
 }
@@ -85,10 +129,28 @@ fn numerical_failure_exits_3_and_keeps_what_it_had() {
     text = text.replace("angle = 24.0", "angle = 24.0\nmax_overlap = 0.0001");
     std::fs::write(&scene, text).unwrap();
     let out = dir.join("failed");
-    let o = run(&["simulate", "--scene", scene.to_str().unwrap(), "--packing", dir.join("packings/a24_s1.csv").to_str().unwrap(), "--friction", "0.3,0.3,0.1", "--until", "0.2", "--out", out.to_str().unwrap(), "--quiet"]);
+    let o = run(&[
+        "simulate",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--packing",
+        dir.join("packings/a24_s1.csv").to_str().unwrap(),
+        "--friction",
+        "0.3,0.3,0.1",
+        "--until",
+        "0.2",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
     assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
-    assert!(stderr(&o).contains("numerical failure") && stderr(&o).contains("time step"), "{}", stderr(&o));
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        stderr(&o).contains("numerical failure") && stderr(&o).contains("time step"),
+        "{}",
+        stderr(&o)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["stop"], "failed");
     assert!(out.join("area.csv").exists());
 }
@@ -102,7 +164,15 @@ fn wait_for(cond: impl Fn() -> bool, limit: Duration) {
 }
 
 fn count_files(dir: &Path) -> usize {
-    std::fs::read_dir(dir).map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| e.path().extension().is_some_and(|x| x == "json"))).count()).unwrap_or(0)
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter(|e| {
+                e.as_ref()
+                    .is_ok_and(|e| e.path().extension().is_some_and(|x| x == "json"))
+            })
+            .count()
+        })
+        .unwrap_or(0)
 }
 
 fn report(out: &Path) -> serde_json::Value {
@@ -113,25 +183,53 @@ fn report(out: &Path) -> serde_json::Value {
 fn kill_9_loses_only_runs_in_flight_and_the_rerun_matches_an_uninterrupted_one() {
     let dir = fixture();
     let config = dir.join("calib.toml");
-    let args = |out: &Path| vec!["calibrate".to_string(), "--config".into(), config.display().to_string(), "--out".into(), out.display().to_string(), "--quiet".into()];
+    let args = |out: &Path| {
+        vec![
+            "calibrate".to_string(),
+            "--config".into(),
+            config.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+            "--quiet".into(),
+        ]
+    };
     // uninterrupted
     let clean = dir.join("clean");
     let o = bin().args(args(&clean)).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     // killed after the first stored evaluation, then resumed
     let killed = dir.join("killed");
-    let mut child = bin().args(args(&killed)).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    wait_for(|| count_files(&killed.join("evaluations")) >= 1, Duration::from_secs(300));
+    let mut child = bin()
+        .args(args(&killed))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for(
+        || count_files(&killed.join("evaluations")) >= 1,
+        Duration::from_secs(300),
+    );
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let stored = count_files(&killed.join("evaluations"));
     let o = bin().args(args(&killed)).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let (a, b) = (report(&clean), report(&killed));
-    assert!(b["reused"].as_u64().unwrap() >= stored as u64, "stored {stored}, reused {}", b["reused"]);
+    assert!(
+        b["reused"].as_u64().unwrap() >= stored as u64,
+        "stored {stored}, reused {}",
+        b["reused"]
+    );
     assert_eq!(a["best"], b["best"]);
     assert_eq!(a["noise_floor"], b["noise_floor"]);
-    let objectives = |r: &serde_json::Value| r["evaluations"].as_array().unwrap().iter().map(|e| e["objective"].clone()).collect::<Vec<_>>();
+    let objectives = |r: &serde_json::Value| {
+        r["evaluations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["objective"].clone())
+            .collect::<Vec<_>>()
+    };
     assert_eq!(objectives(&a), objectives(&b));
 }
 
@@ -140,12 +238,38 @@ fn a_second_calibration_on_the_same_folder_is_refused() {
     let dir = fixture();
     let out = dir.join("locked");
     let config = dir.join("calib.toml");
-    let mut first = bin().args(["calibrate", "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    wait_for(|| out.join(".flumecal.lock").exists(), Duration::from_secs(60));
+    let mut first = bin()
+        .args([
+            "calibrate",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for(
+        || out.join(".flumecal.lock").exists(),
+        Duration::from_secs(60),
+    );
     std::thread::sleep(Duration::from_millis(200));
-    let second = run(&["calibrate", "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]);
+    let second = run(&[
+        "calibrate",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
     assert_eq!(second.status.code(), Some(4), "{}", stderr(&second));
-    assert!(stderr(&second).contains("another flumecal process"), "{}", stderr(&second));
+    assert!(
+        stderr(&second).contains("another flumecal process"),
+        "{}",
+        stderr(&second)
+    );
     assert!(first.wait().unwrap().success());
     // the first finished undisturbed: its report is complete and valid
     assert!(report(&out)["best"]["friction"].is_array());
@@ -156,23 +280,51 @@ fn ctrl_c_during_simulate_saves_and_the_rerun_resumes_to_the_same_numbers() {
     let dir = fixture();
     let packing = dir.join("packings/a24_s1.csv");
     let args = |out: &Path| {
-        vec!["simulate".to_string(), "--scene".into(), "tests/data/small.toml".into(), "--packing".into(), packing.display().to_string(), "--friction".into(), "0.3,0.2,0.1".into(), "--until".into(), "0.8".into(), "--out".into(), out.display().to_string(), "--quiet".into(), "--no-early-stop".into(), "--frame-interval".into(), "0".into()]
+        vec![
+            "simulate".to_string(),
+            "--scene".into(),
+            "tests/data/small.toml".into(),
+            "--packing".into(),
+            packing.display().to_string(),
+            "--friction".into(),
+            "0.3,0.2,0.1".into(),
+            "--until".into(),
+            "0.8".into(),
+            "--out".into(),
+            out.display().to_string(),
+            "--quiet".into(),
+            "--no-early-stop".into(),
+            "--frame-interval".into(),
+            "0".into(),
+        ]
     };
     let clean = dir.join("sim-clean");
     assert!(bin().args(args(&clean)).output().unwrap().status.success());
     let cut = dir.join("sim-cut");
-    let child = bin().args(args(&cut)).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let child = bin()
+        .args(args(&cut))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     std::thread::sleep(Duration::from_millis(1000));
-    Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
     let o = child.wait_with_output().unwrap();
     // 0.8 s of 200 spheres is about 8e7 particle-steps: far longer than the 1 s we wait
     assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
     assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
     assert!(cut.join("checkpoint.json").exists());
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(cut.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cut.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["stop"], "interrupted");
     let o = bin().args(args(&cut)).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(std::fs::read_to_string(clean.join("area.csv")).unwrap(), std::fs::read_to_string(cut.join("area.csv")).unwrap());
+    assert_eq!(
+        std::fs::read_to_string(clean.join("area.csv")).unwrap(),
+        std::fs::read_to_string(cut.join("area.csv")).unwrap()
+    );
     assert!(!cut.join("checkpoint.json").exists());
 }

@@ -50,18 +50,32 @@ fn gate_closed_nothing_leaves_and_the_packing_rests() {
     )
     .unwrap();
     let speeds = |sim: &Simulation| {
-        let v: Vec<f64> = sim.particles.velocity.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).collect();
-        (v.iter().sum::<f64>() / v.len() as f64, v.iter().copied().fold(0.0, f64::max))
+        let v: Vec<f64> = sim
+            .particles
+            .velocity
+            .iter()
+            .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
+            .collect();
+        (
+            v.iter().sum::<f64>() / v.len() as f64,
+            v.iter().copied().fold(0.0, f64::max),
+        )
     };
     sim.run_until(0.8).unwrap();
     assert_eq!(sim.len(), 200);
     for p in &sim.particles.position {
-        assert!(p[0] < s.reservoir.length, "a sphere left the closed reservoir: {p:?}");
+        assert!(
+            p[0] < s.reservoir.length,
+            "a sphere left the closed reservoir: {p:?}"
+        );
     }
     // restarted without contact history the packing shifts a little (a rattler rolls for a
     // few tenths of a second), then rests: mean speed below 0.1 mm/s, none above 1 mm/s
     let (mean, max) = speeds(&sim);
-    assert!(mean < 1e-4 && max < 1e-3, "still moving: mean {mean} m/s, max {max} m/s");
+    assert!(
+        mean < 1e-4 && max < 1e-3,
+        "still moving: mean {mean} m/s, max {max} m/s"
+    );
 }
 
 #[test]
@@ -72,7 +86,10 @@ fn drains_faster_when_steeper_and_when_smoother() {
     assert!(a29 < a19 - 0.02, "29 deg {a29} vs 19 deg {a19}");
     let rough = area_after(24.0, [0.5, 0.5, 0.3], 0.3);
     let smooth = area_after(24.0, [0.1, 0.1, 0.05], 0.3);
-    assert!(smooth < rough - 0.02, "low friction {smooth} vs high {rough}");
+    assert!(
+        smooth < rough - 0.02,
+        "low friction {smooth} vs high {rough}"
+    );
 }
 
 #[test]
@@ -87,11 +104,17 @@ fn mass_is_conserved_until_the_flume_end_and_no_sphere_crosses_a_wall() {
         assert_eq!(sim.len() + sim.removed.len(), 200);
         for p in &sim.particles.position {
             assert!(p[1] > 0.0, "below the base: {p:?}");
-            assert!(p[2] > 0.0 && p[2] < s.reservoir.width, "through a sidewall: {p:?}");
+            assert!(
+                p[2] > 0.0 && p[2] < s.reservoir.width,
+                "through a sidewall: {p:?}"
+            );
             assert!(p[0] > 0.0, "through the rear wall: {p:?}");
             assert!(p[0] <= end, "past the flume end but not removed: {p:?}");
         }
         removed_seen |= !sim.removed.is_empty();
     }
-    assert!(removed_seen, "the test must see spheres leave the flume end");
+    assert!(
+        removed_seen,
+        "the test must see spheres leave the flume end"
+    );
 }

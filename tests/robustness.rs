@@ -21,8 +21,12 @@ fn all_loaders(text: &str) -> Vec<Result<(), Error>> {
         profiles::parse_measured_profiles(f, text).map(|_| ()),
         trajectories::parse_tracers(f, text).map(|_| ()),
         packing::parse(f, text, &scene).map(|_| ()),
-        parse_toml::<Scene>(Path::new("input.toml"), text).and_then(|s| s.validate()).map(|_| ()),
-        parse_toml::<CalibrationConfig>(Path::new("input.toml"), text).and_then(|c| c.validate()).map(|_| ()),
+        parse_toml::<Scene>(Path::new("input.toml"), text)
+            .and_then(|s| s.validate())
+            .map(|_| ()),
+        parse_toml::<CalibrationConfig>(Path::new("input.toml"), text)
+            .and_then(|c| c.validate())
+            .map(|_| ()),
     ]
 }
 
@@ -31,7 +35,9 @@ fn assert_named(text: &str) {
         if let Err(e) = r {
             let m = e.to_string();
             assert!(
-                m.contains("input.csv") || m.contains("input.toml") || matches!(e, Error::Config { .. }),
+                m.contains("input.csv")
+                    || m.contains("input.toml")
+                    || matches!(e, Error::Config { .. }),
                 "error does not name the file: {m}"
             );
         }
@@ -62,7 +68,9 @@ proptest! {
 }
 
 fn curve_error(text: &str) -> String {
-    curve::parse_area_curve(Path::new("area.csv"), text).unwrap_err().to_string()
+    curve::parse_area_curve(Path::new("area.csv"), text)
+        .unwrap_err()
+        .to_string()
 }
 
 #[test]
@@ -71,40 +79,96 @@ fn listed_bad_inputs_get_precise_errors() {
         ("", "area.csv:0: field `header`: file is empty"),
         ("t,area_ratio\n", "area.csv:0: field `t`: 0 data points"),
         ("t;area_ratio\n0;1\n", "area.csv:1: field `header`"),
-        ("t,area_ratio,extra\n0,1,2\n", "area.csv:1: field `extra`: unknown column"),
-        ("t,area_ratio\n0,1\n0.1,abc\n0.2,0.5\n", "area.csv:3: field `area_ratio`: `abc` is not a number"),
-        ("t,area_ratio\n0,1\n0.1,1e400\n0.2,0.5\n", "area.csv:3: field `area_ratio`: `1e400` is not a finite number"),
-        ("t,area_ratio\n0,1\n0.1,0.9\n0.1,0.8\n", "area.csv:4: field `t`: time 0.1 s repeats line 3"),
-        ("t,area_ratio\n0,1\n0.1,0.9,7\n0.2,0.8\n", "area.csv:3: field `row`: 3 values"),
-        ("t,area_ratio\n0,1\n0.2,0.9\n0.1,0.8\n", "area.csv:4: field `t`"),
+        (
+            "t,area_ratio,extra\n0,1,2\n",
+            "area.csv:1: field `extra`: unknown column",
+        ),
+        (
+            "t,area_ratio\n0,1\n0.1,abc\n0.2,0.5\n",
+            "area.csv:3: field `area_ratio`: `abc` is not a number",
+        ),
+        (
+            "t,area_ratio\n0,1\n0.1,1e400\n0.2,0.5\n",
+            "area.csv:3: field `area_ratio`: `1e400` is not a finite number",
+        ),
+        (
+            "t,area_ratio\n0,1\n0.1,0.9\n0.1,0.8\n",
+            "area.csv:4: field `t`: time 0.1 s repeats line 3",
+        ),
+        (
+            "t,area_ratio\n0,1\n0.1,0.9,7\n0.2,0.8\n",
+            "area.csv:3: field `row`: 3 values",
+        ),
+        (
+            "t,area_ratio\n0,1\n0.2,0.9\n0.1,0.8\n",
+            "area.csv:4: field `t`",
+        ),
     ];
     for (text, expect) in cases {
         let e = curve_error(text);
         assert!(e.contains(expect), "`{e}` should contain `{expect}`");
     }
     // a BOM and CRLF line ends are fine
-    let ok = curve::parse_area_curve(Path::new("area.csv"), "\u{feff}t,area_ratio\r\n0,1\r\n0.1,0.9\r\n0.2,0.8\r\n");
+    let ok = curve::parse_area_curve(
+        Path::new("area.csv"),
+        "\u{feff}t,area_ratio\r\n0,1\r\n0.1,0.9\r\n0.2,0.8\r\n",
+    );
     assert_eq!(ok.unwrap().times.len(), 3);
     // unknown keys in a scene or calibration file name the key and the line
-    let e = parse_toml::<Scene>(Path::new("s.toml"), "angle = 19\ntimestep = 1e-6\n").unwrap_err().to_string();
+    let e = parse_toml::<Scene>(Path::new("s.toml"), "angle = 19\ntimestep = 1e-6\n")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("s.toml:2") && e.contains("timestep"), "{e}");
-    let e = parse_toml::<CalibrationConfig>(Path::new("c.toml"), "[search]\ngrid = [2,2,2]\n").unwrap_err().to_string();
+    let e = parse_toml::<CalibrationConfig>(Path::new("c.toml"), "[search]\ngrid = [2,2,2]\n")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("c.toml:2") && e.contains("grid"), "{e}");
 }
 
 #[test]
 fn an_unstable_time_step_is_caught_with_time_sphere_and_advice() {
-    let inputs = [PairInput { restitution: 0.9, friction: 0.3 }; 3];
-    let table = ContactTable::derive(&ContactModel::default(), &Material::GLASS, &Material::ALUMINIUM, &Material::GLASS, 0.008, inputs);
+    let inputs = [PairInput {
+        restitution: 0.9,
+        friction: 0.3,
+    }; 3];
+    let table = ContactTable::derive(
+        &ContactModel::default(),
+        &Material::GLASS,
+        &Material::ALUMINIUM,
+        &Material::GLASS,
+        0.008,
+        inputs,
+    );
     let tau = table.get(PairKind::SphereSphere).contact_time;
     let mut p = Particles::default();
     for k in 0..40u32 {
-        p.push(k, [0.02 + 0.0161 * (k % 5) as f64, 0.0081 + 0.0161 * (k / 5) as f64, 0.02], 0.008, 2540.0);
+        p.push(
+            k,
+            [
+                0.02 + 0.0161 * (k % 5) as f64,
+                0.0081 + 0.0161 * (k / 5) as f64,
+                0.02,
+            ],
+            0.008,
+            2540.0,
+        );
     }
-    let settings = EngineSettings { time_step: 0.9 * tau, check_every: 10, ..Default::default() };
-    let mut sim = Simulation::new(p, closed_box([0.0; 3], [0.12, 0.3, 0.04]), table, settings).unwrap();
-    let err = (0..20_000).find_map(|_| sim.step().err()).expect("a step of 0.9 tau must fail");
-    let Error::Numerical { time, what, advice, .. } = &err else { panic!("{err}") };
+    let settings = EngineSettings {
+        time_step: 0.9 * tau,
+        check_every: 10,
+        ..Default::default()
+    };
+    let mut sim =
+        Simulation::new(p, closed_box([0.0; 3], [0.12, 0.3, 0.04]), table, settings).unwrap();
+    let err = (0..20_000)
+        .find_map(|_| sim.step().err())
+        .expect("a step of 0.9 tau must fail");
+    let Error::Numerical {
+        time, what, advice, ..
+    } = &err
+    else {
+        panic!("{err}")
+    };
     assert!(*time > 0.0);
     assert!(advice.contains("time step"), "{advice}");
     assert!(!what.is_empty());

@@ -160,62 +160,106 @@ impl CalibrationConfig {
     /// Checks every setting, then loads and checks every measured curve.
     pub fn prepare(self) -> Result<Prepared> {
         self.validate()?;
-        let mut curves = self.targets.iter().map(|t| read_area_curve(&t.data)).collect::<Result<Vec<_>>>()?;
+        let mut curves = self
+            .targets
+            .iter()
+            .map(|t| read_area_curve(&t.data))
+            .collect::<Result<Vec<_>>>()?;
         if let Some(end) = self.search.window_end {
             for c in &mut curves {
                 let keep = c.times.partition_point(|&t| t <= end + 1e-12);
                 c.times.truncate(keep);
                 c.ratios.truncate(keep);
                 if c.times.len() < crate::measure::curve::MIN_POINTS {
-                    return Err(Error::config("search.window_end", format!("{end} s leaves fewer than {} points of {}", crate::measure::curve::MIN_POINTS, c.file.display())));
+                    return Err(Error::config(
+                        "search.window_end",
+                        format!(
+                            "{end} s leaves fewer than {} points of {}",
+                            crate::measure::curve::MIN_POINTS,
+                            c.file.display()
+                        ),
+                    ));
                 }
             }
         }
-        Ok(Prepared { config: self, curves })
+        Ok(Prepared {
+            config: self,
+            curves,
+        })
     }
 
     /// Checks the settings (not the data files).
     pub fn validate(&self) -> Result<()> {
         if self.targets.is_empty() {
-            return Err(Error::config("targets", "no measured curve: give --angle A --data FILE (or [[targets]] in the config)"));
+            return Err(Error::config(
+                "targets",
+                "no measured curve: give --angle A --data FILE (or [[targets]] in the config)",
+            ));
         }
         for (k, t) in self.targets.iter().enumerate() {
             validate_angle(&format!("targets[{k}].angle"), t.angle)?;
             if self.targets[..k].iter().any(|u| u.angle == t.angle) {
-                return Err(Error::config(format!("targets[{k}].angle"), format!("angle {} appears twice", t.angle)));
+                return Err(Error::config(
+                    format!("targets[{k}].angle"),
+                    format!("angle {} appears twice", t.angle),
+                ));
             }
         }
         self.scene.validate()?;
-        for (name, [lo, hi]) in ["bounds.f_ss", "bounds.f_sb", "bounds.f_sw"].iter().zip(self.bounds.as_array()) {
+        for (name, [lo, hi]) in ["bounds.f_ss", "bounds.f_sb", "bounds.f_sw"]
+            .iter()
+            .zip(self.bounds.as_array())
+        {
             validate_friction(name, lo)?;
             validate_friction(name, hi)?;
             if lo > hi {
-                return Err(Error::config(*name, format!("low {lo} is above high {hi} (maximum {MAX_FRICTION})")));
+                return Err(Error::config(
+                    *name,
+                    format!("low {lo} is above high {hi} (maximum {MAX_FRICTION})"),
+                ));
             }
         }
         let s = &self.search;
         if s.grid_levels.iter().any(|&l| l == 0 || l > 10) {
-            return Err(Error::config("search.grid_levels", "each level count must be 1 to 10"));
+            return Err(Error::config(
+                "search.grid_levels",
+                "each level count must be 1 to 10",
+            ));
         }
         if s.batch_size == 0 || s.batch_size > 256 {
             return Err(Error::config("search.batch_size", "must be 1 to 256"));
         }
         if !(s.nelder_mead_tolerance.is_finite() && s.nelder_mead_tolerance > 0.0) {
-            return Err(Error::config("search.nelder_mead_tolerance", "must be positive"));
+            return Err(Error::config(
+                "search.nelder_mead_tolerance",
+                "must be positive",
+            ));
         }
         if s.max_evaluations == 0 {
-            return Err(Error::config("search.max_evaluations", "must be at least 1"));
+            return Err(Error::config(
+                "search.max_evaluations",
+                "must be at least 1",
+            ));
         }
         if !(s.failure_penalty.is_finite() && s.failure_penalty > 1.0) {
-            return Err(Error::config("search.failure_penalty", "must be finite and above 1 (the worst possible mean square of A/A0 is about 1)"));
+            return Err(Error::config(
+                "search.failure_penalty",
+                "must be finite and above 1 (the worst possible mean square of A/A0 is about 1)",
+            ));
         }
         if let Some(end) = s.window_end {
             if !(end.is_finite() && end > 0.0) {
-                return Err(Error::config("search.window_end", "must be a positive time in seconds"));
+                return Err(Error::config(
+                    "search.window_end",
+                    "must be a positive time in seconds",
+                ));
             }
         }
         if s.max_evaluations < self.packing_seeds.len() {
-            return Err(Error::config("search.max_evaluations", "must leave room for the repeats on every packing seed"));
+            return Err(Error::config(
+                "search.max_evaluations",
+                "must leave room for the repeats on every packing seed",
+            ));
         }
         if self.packing_seeds.is_empty() {
             return Err(Error::config("packing_seeds", "needs at least one seed"));

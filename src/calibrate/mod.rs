@@ -175,8 +175,17 @@ struct Progress {
 impl Progress {
     fn new(total: u64, quiet: bool) -> Self {
         let multi = MultiProgress::new();
-        let bar = if quiet { ProgressBar::hidden() } else { multi.add(crate::progress::bar(total, false, "evaluations")) };
-        Progress { multi, bar, lines: Mutex::new(Vec::new()), quiet }
+        let bar = if quiet {
+            ProgressBar::hidden()
+        } else {
+            multi.add(crate::progress::bar(total, false, "evaluations"))
+        };
+        Progress {
+            multi,
+            bar,
+            lines: Mutex::new(Vec::new()),
+            quiet,
+        }
     }
 }
 
@@ -192,10 +201,16 @@ impl RunObserver for BatchObserver<'_> {
             return;
         }
         let line = self.progress.multi.add(ProgressBar::new_spinner());
-        line.set_style(ProgressStyle::with_template("  running {msg} ({elapsed})").expect("static template"));
+        line.set_style(
+            ProgressStyle::with_template("  running {msg} ({elapsed})").expect("static template"),
+        );
         line.set_message(self.labels[index].clone());
         line.enable_steady_tick(std::time::Duration::from_millis(500));
-        let mut lines = self.progress.lines.lock().unwrap_or_else(|e| e.into_inner());
+        let mut lines = self
+            .progress
+            .lines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
         if lines.len() <= index {
             lines.resize(index + 1, None);
         }
@@ -205,15 +220,24 @@ impl RunObserver for BatchObserver<'_> {
     fn finished(&self, index: usize, _job: &Job, result: &RunResult) {
         // stored as it completes: a kill loses only the runs in flight
         if let Err(e) = self.store.put(result) {
-            self.progress.bar.println(format!("warning: could not store a result: {e}"));
+            self.progress
+                .bar
+                .println(format!("warning: could not store a result: {e}"));
         }
-        let mut lines = self.progress.lines.lock().unwrap_or_else(|e| e.into_inner());
+        let mut lines = self
+            .progress
+            .lines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
         if let Some(Some(line)) = lines.get_mut(index).map(Option::take) {
             line.finish_and_clear();
             self.progress.multi.remove(&line);
         }
     }
 }
+
+/// The packing of each (seed, target) with its fingerprint: `[seed index][target index]`.
+type Packings = Vec<Vec<(Arc<Packing>, String)>>;
 
 /// A calibration in progress.
 pub struct Calibration<'a> {
@@ -222,20 +246,29 @@ pub struct Calibration<'a> {
     store: Store,
     runner: &'a dyn Runner,
     /// packings[seed index][target index]
-    packings: Vec<Vec<(Arc<Packing>, String)>>,
+    packings: Packings,
     evaluations: Vec<Evaluation>,
     progress: Progress,
     steps_per_target: Vec<u64>,
 }
 
 /// Runs a whole calibration into `out` and writes `report.json` and the plots.
-pub fn calibrate(config: CalibrationConfig, out: &Path, runner: &dyn Runner, quiet: bool) -> Result<Report> {
+pub fn calibrate(
+    config: CalibrationConfig,
+    out: &Path,
+    runner: &dyn Runner,
+    quiet: bool,
+) -> Result<Report> {
     let prepared = config.prepare()?;
     let _lock = io::DirLock::acquire(out)?;
     let wall = Instant::now();
     let s = &prepared.config.search;
     let grid_points: usize = s.grid_levels.iter().product();
-    let planned = (grid_points + 4 + s.nelder_mead_iterations as usize * s.nelder_mead_starts + prepared.config.packing_seeds.len()).min(s.max_evaluations);
+    let planned = (grid_points
+        + 4
+        + s.nelder_mead_iterations as usize * s.nelder_mead_starts
+        + prepared.config.packing_seeds.len())
+    .min(s.max_evaluations);
     let progress = Progress::new(planned as u64, quiet);
     let packings = prepare_packings(&prepared, out, &progress)?;
     let mut c = Calibration {
@@ -257,10 +290,15 @@ pub fn calibrate(config: CalibrationConfig, out: &Path, runner: &dyn Runner, qui
 }
 
 /// The packing of each (seed, target): read from `packing_dir` or `<out>/packings`, else filled.
-fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Vec<Vec<(Arc<Packing>, String)>>> {
+fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Packings> {
     let cfg = &p.config;
     let mut all = Vec::new();
-    let dirs: Vec<PathBuf> = cfg.packing_dir.iter().cloned().chain([out.join("packings")]).collect();
+    let dirs: Vec<PathBuf> = cfg
+        .packing_dir
+        .iter()
+        .cloned()
+        .chain([out.join("packings")])
+        .collect();
     for &seed in &cfg.packing_seeds {
         let mut row = Vec::new();
         for t in &cfg.targets {
@@ -277,7 +315,14 @@ fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Vec
                 }
             };
             if packing.len() != scene.sphere_count() {
-                return Err(Error::config("packing_dir", format!("packing {name} has {} spheres where the scene has {}", packing.len(), scene.sphere_count())));
+                return Err(Error::config(
+                    "packing_dir",
+                    format!(
+                        "packing {name} has {} spheres where the scene has {}",
+                        packing.len(),
+                        scene.sphere_count()
+                    ),
+                ));
             }
             let key = crate::simulate::fingerprint(&(&packing.centres, &packing.diameters));
             row.push((Arc::new(packing), key));
@@ -305,7 +350,9 @@ impl Calibration<'_> {
     fn budget_left(&self) -> usize {
         let cfg = &self.prepared.config;
         let reserved = cfg.packing_seeds.len() - 1;
-        cfg.search.max_evaluations.saturating_sub(reserved + self.evaluations.len())
+        cfg.search
+            .max_evaluations
+            .saturating_sub(reserved + self.evaluations.len())
     }
 
     /// Best complete evaluation on the common packing.
@@ -313,16 +360,30 @@ impl Calibration<'_> {
         self.evaluations
             .iter()
             .filter(|e| e.stage != Stage::Repeat && !e.stopped_early && !e.failed)
-            .min_by(|a, b| a.objective.total_cmp(&b.objective).then(a.index.cmp(&b.index)))
+            .min_by(|a, b| {
+                a.objective
+                    .total_cmp(&b.objective)
+                    .then(a.index.cmp(&b.index))
+            })
     }
 
     /// Evaluates friction sets on packing seed `seed_index`, stopping runs whose objective
     /// exceeds `stop_above`.
-    fn evaluate(&mut self, frictions: &[[f64; 3]], seed_index: usize, stop_above: f64, stage: Stage) -> Result<Vec<Evaluation>> {
+    fn evaluate(
+        &mut self,
+        frictions: &[[f64; 3]],
+        seed_index: usize,
+        stop_above: f64,
+        stage: Stage,
+    ) -> Result<Vec<Evaluation>> {
         // a point Nelder-Mead revisits is answered by its earlier record, not counted again
         if let [f] = frictions {
             let seed = self.prepared.config.packing_seeds[seed_index];
-            if let Some(e) = self.evaluations.iter().find(|e| e.friction == *f && e.seed == seed && !e.stopped_early) {
+            if let Some(e) = self
+                .evaluations
+                .iter()
+                .find(|e| e.friction == *f && e.seed == seed && !e.stopped_early)
+            {
                 return Ok(vec![e.clone()]);
             }
         }
@@ -339,20 +400,41 @@ impl Calibration<'_> {
                     packing_key: key.clone(),
                     times: curve.times.clone(),
                     measured: curve.ratios.clone(),
-                    stop_above: if cfg.search.early_stopping { stop_above * n } else { f64::INFINITY },
+                    stop_above: if cfg.search.early_stopping {
+                        stop_above * n
+                    } else {
+                        f64::INFINITY
+                    },
                 });
-                labels.push(format!("{} at {} deg, seed {}", label(*f), target.angle, cfg.packing_seeds[seed_index]));
+                labels.push(format!(
+                    "{} at {} deg, seed {}",
+                    label(*f),
+                    target.angle,
+                    cfg.packing_seeds[seed_index]
+                ));
             }
         }
-        let stored: Vec<Option<RunResult>> = jobs.iter().map(|j| self.store.get(&j.key()).filter(|r| r.answers(j))).collect();
+        let stored: Vec<Option<RunResult>> = jobs
+            .iter()
+            .map(|j| self.store.get(&j.key()).filter(|r| r.answers(j)))
+            .collect();
         let todo: Vec<usize> = (0..jobs.len()).filter(|&k| stored[k].is_none()).collect();
         let todo_jobs: Vec<Job> = todo.iter().map(|&k| jobs[k].clone()).collect();
-        let observer = BatchObserver { progress: &self.progress, store: &self.store, labels: todo.iter().map(|&k| labels[k].clone()).collect() };
+        let observer = BatchObserver {
+            progress: &self.progress,
+            store: &self.store,
+            labels: todo.iter().map(|&k| labels[k].clone()).collect(),
+        };
         let fresh = self.runner.run_batch(&todo_jobs, &observer);
-        if io::interrupted() || fresh.iter().any(|r| r.failed.as_deref() == Some("interrupted")) {
+        if io::interrupted()
+            || fresh
+                .iter()
+                .any(|r| r.failed.as_deref() == Some("interrupted"))
+        {
             return Err(Error::Interrupted);
         }
-        let mut results: Vec<Option<(RunResult, bool)>> = stored.into_iter().map(|r| r.map(|r| (r, true))).collect();
+        let mut results: Vec<Option<(RunResult, bool)>> =
+            stored.into_iter().map(|r| r.map(|r| (r, true))).collect();
         for (k, r) in todo.into_iter().zip(fresh) {
             results[k] = Some((r, false));
         }
@@ -376,9 +458,15 @@ impl Calibration<'_> {
                 errors: Vec::new(),
             };
             for t in 0..n_targets {
-                let (r, reused) = results[fi * n_targets + t].as_ref().expect("every job has a result");
+                let (r, reused) = results[fi * n_targets + t]
+                    .as_ref()
+                    .expect("every job has a result");
                 let n = self.prepared.curves[t].times.len() as f64;
-                let ms = if r.failed.is_some() { penalty } else { r.partial_sse / n };
+                let ms = if r.failed.is_some() {
+                    penalty
+                } else {
+                    r.partial_sse / n
+                };
                 e.per_target.push(ms);
                 e.failed |= r.failed.is_some();
                 e.stopped_early |= r.stopped_early;
@@ -398,7 +486,11 @@ impl Calibration<'_> {
             out.push(e);
         }
         if let Some(b) = self.best() {
-            self.progress.bar.set_message(format!("best RMS {:.4} at {}", b.objective.sqrt(), label(b.friction)));
+            self.progress.bar.set_message(format!(
+                "best RMS {:.4} at {}",
+                b.objective.sqrt(),
+                label(b.friction)
+            ));
         }
         Ok(out)
     }
@@ -423,8 +515,17 @@ impl Calibration<'_> {
     /// Stage 2: Nelder-Mead from the best distinct grid points.
     fn refine(&mut self) -> Result<()> {
         let cfg = self.prepared.config.clone();
-        let mut starts: Vec<Evaluation> = self.evaluations.iter().filter(|e| !e.stopped_early && !e.failed).cloned().collect();
-        starts.sort_by(|a, b| a.objective.total_cmp(&b.objective).then(a.index.cmp(&b.index)));
+        let mut starts: Vec<Evaluation> = self
+            .evaluations
+            .iter()
+            .filter(|e| !e.stopped_early && !e.failed)
+            .cloned()
+            .collect();
+        starts.sort_by(|a, b| {
+            a.objective
+                .total_cmp(&b.objective)
+                .then(a.index.cmp(&b.index))
+        });
         for start in starts.into_iter().take(cfg.search.nelder_mead_starts) {
             if self.budget_left() < 4 {
                 break; // the initial simplex needs 4 evaluations
@@ -445,7 +546,13 @@ impl Calibration<'_> {
                     }
                 }
             };
-            search::nelder_mead(start.friction, cfg.bounds.as_array(), cfg.search.nelder_mead_iterations, cfg.search.nelder_mead_tolerance, &cost);
+            search::nelder_mead(
+                start.friction,
+                cfg.bounds.as_array(),
+                cfg.search.nelder_mead_iterations,
+                cfg.search.nelder_mead_tolerance,
+                &cost,
+            );
             if let (_, Some(e)) = cell.into_inner() {
                 return Err(e);
             }
@@ -469,19 +576,38 @@ impl Calibration<'_> {
         }
         let n = objectives.len() as f64;
         let mean = objectives.iter().sum::<f64>() / n;
-        let std = if objectives.len() > 1 { (objectives.iter().map(|o| (o - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
-        let spread = objectives.iter().copied().fold(f64::NEG_INFINITY, f64::max) - objectives.iter().copied().fold(f64::INFINITY, f64::min);
-        Ok(NoiseFloor { seeds, objectives, mean, std, spread })
+        let std = if objectives.len() > 1 {
+            (objectives.iter().map(|o| (o - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+        } else {
+            0.0
+        };
+        let spread = objectives.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            - objectives.iter().copied().fold(f64::INFINITY, f64::min);
+        Ok(NoiseFloor {
+            seeds,
+            objectives,
+            mean,
+            std,
+            spread,
+        })
     }
 
     fn report(&self, noise: NoiseFloor, wall_seconds: f64) -> Result<Report> {
         let cfg = &self.prepared.config;
-        let best = self.best().cloned().expect("repeat_best checked there is a best");
+        let best = self
+            .best()
+            .cloned()
+            .expect("repeat_best checked there is a best");
         let bounds = cfg.bounds.as_array();
         let near: Vec<&Evaluation> = self
             .evaluations
             .iter()
-            .filter(|e| e.stage != Stage::Repeat && !e.stopped_early && !e.failed && e.objective <= best.objective + noise.spread)
+            .filter(|e| {
+                e.stage != Stage::Repeat
+                    && !e.stopped_early
+                    && !e.failed
+                    && e.objective <= best.objective + noise.spread
+            })
             .collect();
         let mut ranges = [[f64::INFINITY, f64::NEG_INFINITY]; 3];
         for e in &near {
@@ -492,10 +618,17 @@ impl Calibration<'_> {
         }
         let relative = [0, 1, 2].map(|k| {
             let width = bounds[k][1] - bounds[k][0];
-            if width > 0.0 { (ranges[k][1] - ranges[k][0]) / width } else { 0.0 }
+            if width > 0.0 {
+                (ranges[k][1] - ranges[k][0]) / width
+            } else {
+                0.0
+            }
         });
         let names = ["f_ss", "f_sb", "f_sw"];
-        let poorly = (0..3).filter(|&k| relative[k] > 1.0 / 3.0).map(|k| names[k].to_string()).collect();
+        let poorly = (0..3)
+            .filter(|&k| relative[k] > 1.0 / 3.0)
+            .map(|k| names[k].to_string())
+            .collect();
         let mut history = Vec::new();
         let mut running = f64::INFINITY;
         for e in &self.evaluations {
@@ -508,7 +641,12 @@ impl Calibration<'_> {
             .evaluations
             .iter()
             .filter(|e| e.stopped_early)
-            .map(|e| self.steps_per_target.iter().sum::<u64>().saturating_sub(e.steps))
+            .map(|e| {
+                self.steps_per_target
+                    .iter()
+                    .sum::<u64>()
+                    .saturating_sub(e.steps)
+            })
             .sum();
         let targets = cfg
             .targets
@@ -516,15 +654,32 @@ impl Calibration<'_> {
             .zip(&self.prepared.curves)
             .map(|(t, c)| {
                 let bytes = std::fs::read(&t.data).map_err(|e| Error::io(&t.data, e))?;
-                Ok(TargetRecord { angle: t.angle, data: t.data.clone(), sha256: sha256_hex(&bytes), points: c.times.len(), end_time: c.end_time() })
+                Ok(TargetRecord {
+                    angle: t.angle,
+                    data: t.data.clone(),
+                    sha256: sha256_hex(&bytes),
+                    points: c.times.len(),
+                    end_time: c.end_time(),
+                })
             })
             .collect::<Result<Vec<_>>>()?;
         let report = Report {
             version: env!("CARGO_PKG_VERSION").to_string(),
             targets,
             config: cfg.clone(),
-            best: Best { friction: best.friction, objective: best.objective, rms: best.objective.sqrt(), per_target: best.per_target.clone(), mean_over_seeds: noise.mean },
-            identifiability: Identifiability { within_noise: near.len(), ranges, relative_ranges: relative, poorly_determined: poorly },
+            best: Best {
+                friction: best.friction,
+                objective: best.objective,
+                rms: best.objective.sqrt(),
+                per_target: best.per_target.clone(),
+                mean_over_seeds: noise.mean,
+            },
+            identifiability: Identifiability {
+                within_noise: near.len(),
+                ranges,
+                relative_ranges: relative,
+                poorly_determined: poorly,
+            },
             noise_floor: noise,
             contact: scene_for(cfg, cfg.targets[0].angle, best.friction).contact_table(),
             stopped_early: self.evaluations.iter().filter(|e| e.stopped_early).count(),
@@ -558,21 +713,41 @@ impl Calibration<'_> {
                     curves.push(r.simulated);
                 }
             }
-            let Some(first) = curves.first() else { continue };
-            let sim: Vec<(f64, f64)> = curve.times.iter().copied().zip(first.iter().copied()).collect();
+            let Some(first) = curves.first() else {
+                continue;
+            };
+            let sim: Vec<(f64, f64)> = curve
+                .times
+                .iter()
+                .copied()
+                .zip(first.iter().copied())
+                .collect();
             let band: Vec<(f64, f64, f64)> = (0..curve.times.len())
                 .map(|i| {
                     let v = curves.iter().map(|c| c[i]);
-                    (curve.times[i], v.clone().fold(f64::INFINITY, f64::min), v.fold(f64::NEG_INFINITY, f64::max))
+                    (
+                        curve.times[i],
+                        v.clone().fold(f64::INFINITY, f64::min),
+                        v.fold(f64::NEG_INFINITY, f64::max),
+                    )
                 })
                 .collect();
-            let name = if cfg.targets.len() == 1 { "best.svg".to_string() } else { format!("best_a{}.svg", target.angle) };
+            let name = if cfg.targets.len() == 1 {
+                "best.svg".to_string()
+            } else {
+                format!("best_a{}.svg", target.angle)
+            };
             crate::plot::plot_area(
                 &self.out.join(name),
                 &sim,
                 Some(&curve.points()),
                 Some(&band),
-                &format!("{} deg: best fit {} (band: {} packing seeds)", target.angle, label(report.best.friction), curves.len()),
+                &format!(
+                    "{} deg: best fit {} (band: {} packing seeds)",
+                    target.angle,
+                    label(report.best.friction),
+                    curves.len()
+                ),
             )?;
         }
         let values: Vec<f64> = report.evaluations.iter().map(|e| e.objective).collect();
@@ -583,7 +758,10 @@ impl Calibration<'_> {
 /// Hex SHA-256 of bytes.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::{Digest, Sha256};
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// A human summary of a report.
@@ -594,17 +772,33 @@ pub fn summary_text(r: &Report) -> String {
         f[0], f[1], f[2], r.best.rms, r.best.objective, r.noise_floor.seeds.len(), r.noise_floor.mean, r.noise_floor.spread, r.noise_floor.std
     );
     let names = ["f_ss", "f_sb", "f_sw"];
-    s += &format!("within the noise floor of the best: {} evaluations\n", r.identifiability.within_noise);
+    s += &format!(
+        "within the noise floor of the best: {} evaluations\n",
+        r.identifiability.within_noise
+    );
     for k in 0..3 {
         let [lo, hi] = r.identifiability.ranges[k];
-        s += &format!("  {}: {:.4} .. {:.4} ({:.0} % of the search range)\n", names[k], lo, hi, 100.0 * r.identifiability.relative_ranges[k]);
+        s += &format!(
+            "  {}: {:.4} .. {:.4} ({:.0} % of the search range)\n",
+            names[k],
+            lo,
+            hi,
+            100.0 * r.identifiability.relative_ranges[k]
+        );
     }
     if !r.identifiability.poorly_determined.is_empty() {
-        s += &format!("poorly determined: {}\n", r.identifiability.poorly_determined.join(", "));
+        s += &format!(
+            "poorly determined: {}\n",
+            r.identifiability.poorly_determined.join(", ")
+        );
     }
     s += &format!(
         "{} evaluations ({} reused, {} stopped early saving about {} steps) in {:.1} s\n",
-        r.evaluations.len(), r.reused, r.stopped_early, r.steps_saved_by_early_stopping, r.wall_seconds
+        r.evaluations.len(),
+        r.reused,
+        r.stopped_early,
+        r.steps_saved_by_early_stopping,
+        r.wall_seconds
     );
     s
 }

@@ -67,7 +67,9 @@ impl RunResult {
     /// True when this stored result settles `job`: complete, failed, or stopped early with a
     /// lower bound that already exceeds the job's stopping threshold.
     pub fn answers(&self, job: &Job) -> bool {
-        self.complete || self.failed.is_some() || (self.stopped_early && self.partial_sse > job.stop_above)
+        self.complete
+            || self.failed.is_some()
+            || (self.stopped_early && self.partial_sse > job.stop_above)
     }
 }
 

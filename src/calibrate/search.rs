@@ -9,7 +9,9 @@ pub fn grid(bounds: [[f64; 2]; 3], levels: [usize; 3]) -> Vec<[f64; 3]> {
         let [lo, hi] = bounds[k];
         match levels[k] {
             0 | 1 => vec![0.5 * (lo + hi)],
-            n => (0..n).map(|i| lo + (hi - lo) * i as f64 / (n - 1) as f64).collect(),
+            n => (0..n)
+                .map(|i| lo + (hi - lo) * i as f64 / (n - 1) as f64)
+                .collect(),
         }
     };
     let (a, b, c) = (axis(0), axis(1), axis(2));
@@ -62,7 +64,8 @@ impl CostFunction for Problem<'_> {
         // `None` ends the search (evaluation budget spent or interrupted); argmin stops on the
         // error. Failed runs come back as a finite penalty, never NaN or infinity, which
         // argmin's Nelder-Mead cannot handle.
-        (self.cost)(point(u, self.bounds)).ok_or_else(|| ArgminError::msg("evaluation budget spent"))
+        (self.cost)(point(u, self.bounds))
+            .ok_or_else(|| ArgminError::msg("evaluation budget spent"))
     }
 }
 
@@ -80,14 +83,21 @@ pub fn nelder_mead(
     let mut simplex = vec![u0.clone()];
     for k in 0..3 {
         let mut v = u0.clone();
-        v[k] += if u0[k] > 0.0 { -SIMPLEX_STEP } else { SIMPLEX_STEP };
+        v[k] += if u0[k] > 0.0 {
+            -SIMPLEX_STEP
+        } else {
+            SIMPLEX_STEP
+        };
         simplex.push(v);
     }
     let Ok(solver) = NelderMead::new(simplex).with_sd_tolerance(tolerance) else {
         return 0;
     };
     let problem = Problem { cost, bounds };
-    match Executor::new(problem, solver).configure(|s| s.max_iters(iterations)).run() {
+    match Executor::new(problem, solver)
+        .configure(|s| s.max_iters(iterations))
+        .run()
+    {
         Ok(r) => r.state().get_iter(),
         Err(_) => 0,
     }
@@ -138,7 +148,9 @@ mod tests {
             Some(c)
         };
         let record = std::cell::RefCell::new(record);
-        nelder_mead([0.2, 0.4, 0.2], bounds, 200, 1e-14, &|f| (record.borrow_mut())(f));
+        nelder_mead([0.2, 0.4, 0.2], bounds, 200, 1e-14, &|f| {
+            (record.borrow_mut())(f)
+        });
         for k in 0..3 {
             assert!((best.1[k] - target[k]).abs() < 1e-3, "{:?}", best.1);
         }

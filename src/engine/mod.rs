@@ -201,7 +201,8 @@ impl Simulation {
         if self.mass.len() != self.particles.len() {
             // restored from a checkpoint: the derived per-slot cache is not stored
             self.mass.clear();
-            self.mass.extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
+            self.mass
+                .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
         }
         self.kick_drift(dt);
         for w in &mut self.walls {

@@ -29,38 +29,72 @@ impl AreaCurve {
 
     /// The (t, ratio) points.
     pub fn points(&self) -> Vec<(f64, f64)> {
-        self.times.iter().copied().zip(self.ratios.iter().copied()).collect()
+        self.times
+            .iter()
+            .copied()
+            .zip(self.ratios.iter().copied())
+            .collect()
     }
 }
 
 /// Parses a curve; errors name the file, the line and the column.
 pub fn parse_area_curve(file: &Path, text: &str) -> Result<AreaCurve> {
     let table = io::parse_table(file, text, &["t", "area_ratio"], &[])?;
-    let (ct, ca) = (table.column("t").unwrap_or(0), table.column("area_ratio").unwrap_or(1));
-    let mut curve = AreaCurve { file: file.to_path_buf(), times: Vec::new(), ratios: Vec::new() };
+    let (ct, ca) = (
+        table.column("t").unwrap_or(0),
+        table.column("area_ratio").unwrap_or(1),
+    );
+    let mut curve = AreaCurve {
+        file: file.to_path_buf(),
+        times: Vec::new(),
+        ratios: Vec::new(),
+    };
     let mut previous: Option<(usize, f64)> = None;
     for (line, row) in &table.rows {
         let (t, a) = (row[ct], row[ca]);
         if t < 0.0 {
-            return Err(Error::input(file, *line, "t", format!("time {t} s is before the gate opened (t must be >= 0)")));
+            return Err(Error::input(
+                file,
+                *line,
+                "t",
+                format!("time {t} s is before the gate opened (t must be >= 0)"),
+            ));
         }
         if let Some((pl, pt)) = previous {
             if t == pt {
-                return Err(Error::input(file, *line, "t", format!("time {t} s repeats line {pl}; times must be strictly increasing")));
+                return Err(Error::input(
+                    file,
+                    *line,
+                    "t",
+                    format!("time {t} s repeats line {pl}; times must be strictly increasing"),
+                ));
             }
             if t < pt {
                 return Err(Error::input(file, *line, "t", format!("time {t} s comes after {pt} s on line {pl}; times must be sorted increasing")));
             }
         }
         if !(0.0..=MAX_AREA_RATIO).contains(&a) {
-            return Err(Error::input(file, *line, "area_ratio", format!("{a} is outside [0, {MAX_AREA_RATIO}]; the column is A(t)/A0, not an area")));
+            return Err(Error::input(
+                file,
+                *line,
+                "area_ratio",
+                format!("{a} is outside [0, {MAX_AREA_RATIO}]; the column is A(t)/A0, not an area"),
+            ));
         }
         previous = Some((*line, t));
         curve.times.push(t);
         curve.ratios.push(a);
     }
     if curve.times.len() < MIN_POINTS {
-        return Err(Error::input(file, 0, "t", format!("{} data points; a curve needs at least {MIN_POINTS}", curve.times.len())));
+        return Err(Error::input(
+            file,
+            0,
+            "t",
+            format!(
+                "{} data points; a curve needs at least {MIN_POINTS}",
+                curve.times.len()
+            ),
+        ));
     }
     Ok(curve)
 }
@@ -101,12 +135,21 @@ mod tests {
     #[test]
     fn rejects_bad_curves_with_line_and_column() {
         let cases = [
-            ("t,area_ratio\n0,1\n0.2,0.9\n0.1,0.7\n", "a.csv:4: field `t`"),
+            (
+                "t,area_ratio\n0,1\n0.2,0.9\n0.1,0.7\n",
+                "a.csv:4: field `t`",
+            ),
             ("t,area_ratio\n0,1\n0.1,0.9\n0.1,0.7\n", "repeats line 3"),
-            ("t,area_ratio\n0,1\n0.1,NaN\n0.2,0.7\n", "a.csv:3: field `area_ratio`"),
+            (
+                "t,area_ratio\n0,1\n0.1,NaN\n0.2,0.7\n",
+                "a.csv:3: field `area_ratio`",
+            ),
             ("t,area_ratio\n0,1\n0.1,1.2\n0.2,0.7\n", "outside [0, 1.05]"),
             ("t,area_ratio\n0,1\n0.1,0.9\n", "at least 3"),
-            ("t,area_ratio\n-0.1,1\n0.1,0.9\n0.2,0.8\n", "before the gate"),
+            (
+                "t,area_ratio\n-0.1,1\n0.1,0.9\n0.2,0.8\n",
+                "before the gate",
+            ),
         ];
         for (text, expect) in cases {
             let e = parse(text).unwrap_err().to_string();
