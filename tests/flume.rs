@@ -118,3 +118,22 @@ fn mass_is_conserved_until_the_flume_end_and_no_sphere_crosses_a_wall() {
         "the test must see spheres leave the flume end"
     );
 }
+
+#[test]
+fn a_slowly_lifted_gate_holds_the_material_back_longer_than_an_instant_release() {
+    let f = [0.3, 0.2, 0.1];
+    let instant = area_after(24.0, f, 0.15);
+    let mut s = scene().with_friction(f).unwrap();
+    s.gate.lift_speed = Some(0.1); // m/s: the opening is 1.5 cm at 0.15 s, about one diameter
+    let mut sim = simulate::start(&s, packing()).unwrap();
+    let mut probe = AreaProbe::new(&s, &sim);
+    sim.run_until(0.15).unwrap();
+    let lifted = probe.sample(&sim).area_ratio;
+    assert!(
+        lifted > instant + 0.02,
+        "lifted gate {lifted} vs instant {instant}"
+    );
+    // the gate rose by its speed times the time
+    let gate = sim.walls.iter().find(|w| w.name == "gate").unwrap();
+    assert!((gate.origin[1] - 0.1 * sim.time).abs() < 1e-9);
+}

@@ -240,3 +240,49 @@ pub fn spatial_order(particles: &Particles, cell: f64) -> Vec<u32> {
     order.sort_by_key(|&k| (key(particles.position[k as usize]), k));
     order
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn three() -> Particles {
+        let mut p = Particles::default();
+        for (id, x) in [(10u32, 0.0), (20, 0.0159), (30, 0.05)] {
+            p.push(id, [x, 0.0, 0.0], 0.008, 2540.0);
+        }
+        p
+    }
+
+    #[test]
+    fn each_pair_once_within_the_skin() {
+        let p = three();
+        let mut nl = NeighborList::new(0.002);
+        nl.rebuild(&p, &p.id.clone(), &mut Grid::default());
+        assert_eq!(nl.pairs, vec![Pair { i: 0, j: 1 }]);
+        assert_eq!(nl.start, vec![0, 1, 2, 2]);
+    }
+
+    #[test]
+    fn history_survives_a_rebuild_with_reordered_slots_and_flips_with_the_pair() {
+        let p = three();
+        let ids = p.id.clone();
+        let mut nl = NeighborList::new(0.002);
+        let mut grid = Grid::default();
+        nl.rebuild(&p, &ids, &mut grid);
+        nl.shear[0] = [0.0, 1.5, -2.0]; // force on id 10 from id 20
+                                        // reorder the slots: id 20 now comes first, so the pair is (20, 10)
+        let mut q = p.clone();
+        q.permute(&[1, 0, 2]);
+        nl.rebuild(&q, &ids, &mut grid);
+        assert_eq!(nl.pairs, vec![Pair { i: 0, j: 1 }]);
+        assert_eq!(q.id[0], 20);
+        // stored as the force on slot i (id 20): minus the force on id 10
+        assert_eq!(nl.shear[0], [0.0, -1.5, 2.0]);
+        // once the contact is gone its history is dropped by the force pass (zeroed) and
+        // a zero history is not carried
+        nl.shear[0] = [0.0; 3];
+        let q_ids = q.id.clone();
+        nl.rebuild(&q, &q_ids, &mut grid);
+        assert_eq!(nl.shear[0], [0.0; 3]);
+    }
+}

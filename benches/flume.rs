@@ -1,0 +1,60 @@
+//! The full-size flume: 2937 spheres at 19 degrees, 0.2 s after the gate opens, from the
+//! bundled packing `data/packings/a19_s1.csv`, with the default contact law (Mindlin k_t).
+//! Prints particle-steps per second and wall seconds per simulated second on one and two
+//! threads, and the peak resident memory. `cargo bench --bench flume`
+//! (FLUMECAL_BENCH_TEND sets the simulated time).
+
+use flumecal::flume::Scene;
+use flumecal::packing;
+use flumecal::simulate::{self, AreaProbe};
+use std::path::Path;
+use std::time::Instant;
+
+fn peak_memory_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<f64>().ok())
+            })
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn main() {
+    let t_end: f64 = std::env::var("FLUMECAL_BENCH_TEND")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.2);
+    let scene = Scene::default();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/packings/a19_s1.csv");
+    let packing = packing::read(&path, &scene).expect("bundled packing");
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let (rate, per_second, area) = pool.install(|| {
+            let mut sim = simulate::start(&scene, &packing).unwrap();
+            let mut probe = AreaProbe::new(&scene, &sim);
+            let start = Instant::now();
+            let mut particle_steps = 0u64;
+            while sim.time + 0.5 * sim.settings.time_step < t_end {
+                particle_steps += sim.len() as u64;
+                sim.step().unwrap();
+            }
+            let wall = start.elapsed().as_secs_f64();
+            (
+                particle_steps as f64 / wall,
+                wall / sim.time,
+                probe.sample(&sim).area_ratio,
+            )
+        });
+        println!(
+            "flume/full-size-19deg {threads} thread(s): {rate:.3e} particle-steps/s, {per_second:.1} wall s per simulated s, A/A0({t_end} s) = {area:.4}"
+        );
+    }
+    println!("peak resident memory: {:.1} MB", peak_memory_mb());
+}
