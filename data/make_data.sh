@@ -11,6 +11,7 @@ export RAYON_NUM_THREADS=1   # one process per core
 curve() {
   local angle=$1
   [ -f data/packings/a${angle}_s101.csv ] || $B fill --angle $angle --seed 101 --out data/packings/a${angle}_s101.csv --quiet
+  rm -rf target/data-runs/a$angle
   $B simulate --angle $angle --packing data/packings/a${angle}_s101.csv --friction $TRUE_FRICTION \
     --until 1.0 --no-early-stop --no-frames --quiet --out target/data-runs/a$angle
   # every 4th sample (20 ms) is the "measured" curve

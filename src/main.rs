@@ -1,6 +1,5 @@
 //! The `flumecal` command line: parses arguments and calls the library.
 
-use anyhow::Context;
 use clap::{Parser, Subcommand};
 use flumecal::commands;
 use flumecal::error::exit_code;
@@ -303,7 +302,8 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::from(exit_code::OK),
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // flumecal errors carry their whole story (file, line, field, remedy)
+            eprintln!("error: {e}");
             let code = e
                 .chain()
                 .find_map(|c| c.downcast_ref::<flumecal::Error>())
