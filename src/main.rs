@@ -288,9 +288,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 until,
                 ..Default::default()
             };
-            for f in
-                commands::trajectories(&run, &tracers, &settings, &out).context("trajectories")?
-            {
+            for f in commands::trajectories(&run, &tracers, &settings, &out)? {
                 println!("wrote {}", f.display());
             }
         }
