@@ -15,7 +15,7 @@ curve() {
   $B simulate --angle $angle --packing data/packings/a${angle}_s101.csv --friction $TRUE_FRICTION \
     --until 1.0 --no-early-stop --no-frames --quiet --out target/data-runs/a$angle
   # every 4th sample (20 ms) is the "measured" curve
-  awk -F, 'NR==1{print "t,area_ratio"; next} (NR-2)%4==0{print $1","$2}' target/data-runs/a$angle/area.csv > data/area_$angle.csv
+  awk -F, 'NR==1{print "t,area_ratio"; next} (NR-2)%4==0{printf "%.4f,%s\n", $1, $2}' target/data-runs/a$angle/area.csv > data/area_$angle.csv
 }
 packing() {
   [ -f data/packings/a$1_s$2.csv ] || $B fill --angle $1 --seed $2 --out data/packings/a$1_s$2.csv --quiet

@@ -139,7 +139,8 @@ pub fn drive(
 /// Times 0, dt, 2 dt, ... up to and including `until` (s).
 pub fn time_grid(interval: f64, until: f64) -> Vec<f64> {
     let n = (until / interval + 1e-9).floor() as usize;
-    (0..=n).map(|k| k as f64 * interval).collect()
+    // rounded to the picosecond so that 7 x 0.1 prints as 0.7
+    (0..=n).map(|k| (k as f64 * interval * 1e12).round() / 1e12).collect()
 }
 
 /// What `flumecal simulate` writes and when it stops.
