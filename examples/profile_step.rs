@@ -9,7 +9,10 @@ use std::path::Path;
 use std::time::Instant;
 
 fn main() {
-    let steps: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let steps: u64 = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1000);
     let scene = Scene::default();
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/packings/a19_s1.csv");
     let packing = packing::read(&path, &scene).expect("bundled packing");

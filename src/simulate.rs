@@ -140,7 +140,9 @@ pub fn drive(
 pub fn time_grid(interval: f64, until: f64) -> Vec<f64> {
     let n = (until / interval + 1e-9).floor() as usize;
     // rounded to the picosecond so that 7 x 0.1 prints as 0.7
-    (0..=n).map(|k| (k as f64 * interval * 1e12).round() / 1e12).collect()
+    (0..=n)
+        .map(|k| (k as f64 * interval * 1e12).round() / 1e12)
+        .collect()
 }
 
 /// What `flumecal simulate` writes and when it stops.

@@ -128,6 +128,7 @@ impl Runner for Faulty {
                 ),
                 wall_seconds: 0.0,
                 steps: 0,
+                transient: false,
             };
             observer.finished(k, &jobs[k], &r);
             results[k] = Some(r);

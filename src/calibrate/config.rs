@@ -264,6 +264,14 @@ impl CalibrationConfig {
         if self.packing_seeds.is_empty() {
             return Err(Error::config("packing_seeds", "needs at least one seed"));
         }
+        for (k, s) in self.packing_seeds.iter().enumerate() {
+            if self.packing_seeds[..k].contains(s) {
+                return Err(Error::config(
+                    "packing_seeds",
+                    format!("seed {s} appears twice"),
+                ));
+            }
+        }
         Ok(())
     }
 }

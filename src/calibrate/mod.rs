@@ -100,6 +100,8 @@ pub struct Identifiability {
     pub relative_ranges: [f64; 3],
     /// Names of coefficients whose range exceeds a third of the search range.
     pub poorly_determined: Vec<String>,
+    /// How to read the ranges.
+    pub note: String,
 }
 
 /// The best-fit friction set.
@@ -155,8 +157,8 @@ pub struct Report {
     pub history: Vec<f64>,
     /// Evaluations stopped early.
     pub stopped_early: usize,
-    /// Steps saved by early stopping: those a full run would have taken minus those taken,
-    /// estimated from complete runs of the same target.
+    /// Steps saved by early stopping in this invocation: those a full run would have taken
+    /// minus those taken, estimated from complete runs of the same targets.
     pub steps_saved_by_early_stopping: u64,
     /// Evaluations reused from an earlier invocation.
     pub reused: usize,
@@ -416,7 +418,7 @@ impl Calibration<'_> {
         }
         let stored: Vec<Option<RunResult>> = jobs
             .iter()
-            .map(|j| self.store.get(&j.key()).filter(|r| r.answers(j)))
+            .map(|j| self.store.get(&j.key()).and_then(|r| r.answer(j)))
             .collect();
         let todo: Vec<usize> = (0..jobs.len()).filter(|&k| stored[k].is_none()).collect();
         let todo_jobs: Vec<Job> = todo.iter().map(|&k| jobs[k].clone()).collect();
@@ -426,12 +428,15 @@ impl Calibration<'_> {
             labels: todo.iter().map(|&k| labels[k].clone()).collect(),
         };
         let fresh = self.runner.run_batch(&todo_jobs, &observer);
-        if io::interrupted()
-            || fresh
-                .iter()
-                .any(|r| r.failed.as_deref() == Some("interrupted"))
-        {
+        if io::interrupted() {
             return Err(Error::Interrupted);
+        }
+        if let Some(r) = fresh.iter().find(|r| r.transient) {
+            // not the candidate's fault (unreadable input, I/O): stop and say so
+            return Err(Error::config(
+                "evaluation",
+                r.failed.clone().unwrap_or_default(),
+            ));
         }
         let mut results: Vec<Option<(RunResult, bool)>> =
             stored.into_iter().map(|r| r.map(|r| (r, true))).collect();
@@ -599,12 +604,13 @@ impl Calibration<'_> {
             .cloned()
             .expect("repeat_best checked there is a best");
         let bounds = cfg.bounds.as_array();
+        // within the noise floor: complete evaluations, and stopped ones whose lower bound
+        // does not rule them out
         let near: Vec<&Evaluation> = self
             .evaluations
             .iter()
             .filter(|e| {
                 e.stage != Stage::Repeat
-                    && !e.stopped_early
                     && !e.failed
                     && e.objective <= best.objective + noise.spread
             })
@@ -629,6 +635,11 @@ impl Calibration<'_> {
             .filter(|&k| relative[k] > 1.0 / 3.0)
             .map(|k| names[k].to_string())
             .collect();
+        let note = if noise.seeds.len() < 2 {
+            "one packing seed: no noise floor, so the ranges count exact ties only and understate the uncertainty; add packing seeds".to_string()
+        } else {
+            format!("evaluations within the noise floor ({:.3e}) of the best, stopped runs included when their lower bound is within it; the ranges show where the search sampled", noise.spread)
+        };
         let mut history = Vec::new();
         let mut running = f64::INFINITY;
         for e in &self.evaluations {
@@ -640,7 +651,7 @@ impl Calibration<'_> {
         let saved: u64 = self
             .evaluations
             .iter()
-            .filter(|e| e.stopped_early)
+            .filter(|e| e.stopped_early && !e.reused)
             .map(|e| {
                 self.steps_per_target
                     .iter()
@@ -679,6 +690,7 @@ impl Calibration<'_> {
                 ranges,
                 relative_ranges: relative,
                 poorly_determined: poorly,
+                note,
             },
             noise_floor: noise,
             contact: scene_for(cfg, cfg.targets[0].angle, best.friction).contact_table(),
@@ -786,6 +798,8 @@ pub fn summary_text(r: &Report) -> String {
             100.0 * r.identifiability.relative_ranges[k]
         );
     }
+    s += &format!("  ({})\n", r.identifiability.note);
+    s += &format!("  ({})\n", r.identifiability.note);
     if !r.identifiability.poorly_determined.is_empty() {
         s += &format!(
             "poorly determined: {}\n",

@@ -36,9 +36,23 @@ pub struct Job {
 }
 
 impl Job {
-    /// The identity of the run: a hash of scene, packing and sample times.
+    /// The identity of the run: a hash of the flumecal version, scene, packing and sample
+    /// times (the measured values are not part of it: a stored run is compared anew with
+    /// the current curve).
     pub fn key(&self) -> String {
-        simulate::fingerprint(&(&self.scene, &self.packing_key, &self.times))[..24].to_string()
+        let version = env!("CARGO_PKG_VERSION");
+        simulate::fingerprint(&(version, &self.scene, &self.packing_key, &self.times))[..24]
+            .to_string()
+    }
+
+    /// Sum of squared differences of `simulated` (a prefix of the sample times) to the
+    /// measured values.
+    pub fn sse(&self, simulated: &[f64]) -> f64 {
+        simulated
+            .iter()
+            .zip(&self.measured)
+            .map(|(s, m)| (s - m).powi(2))
+            .sum()
     }
 }
 
@@ -61,15 +75,22 @@ pub struct RunResult {
     pub wall_seconds: f64,
     /// Steps simulated.
     pub steps: u64,
+    /// True when the failure is not the run's own (interrupted, unreadable input): such a
+    /// result is never stored, so the run is tried again.
+    #[serde(default)]
+    pub transient: bool,
 }
 
 impl RunResult {
-    /// True when this stored result settles `job`: complete, failed, or stopped early with a
-    /// lower bound that already exceeds the job's stopping threshold.
-    pub fn answers(&self, job: &Job) -> bool {
-        self.complete
+    /// This stored result against `job`'s measured values (the curve may have changed since
+    /// it was stored): `None` when it does not settle the job, i.e. when it is neither
+    /// complete, nor failed, nor stopped early with a lower bound above the job's threshold.
+    pub fn answer(mut self, job: &Job) -> Option<Self> {
+        self.partial_sse = job.sse(&self.simulated);
+        let settles = self.complete
             || self.failed.is_some()
-            || (self.stopped_early && self.partial_sse > job.stop_above)
+            || (self.stopped_early && self.partial_sse > job.stop_above);
+        settles.then_some(self)
     }
 }
 
@@ -97,10 +118,10 @@ pub fn execute(job: &Job) -> RunResult {
         steps = sim.steps;
         r.map(|_| ())
     })();
-    let failed = match outcome {
-        Ok(()) => None,
-        Err(Error::Interrupted) => Some("interrupted".to_string()),
-        Err(e) => Some(e.to_string()),
+    let (failed, transient) = match outcome {
+        Ok(()) => (None, false),
+        Err(e @ Error::Numerical { .. }) => (Some(e.to_string()), false),
+        Err(e) => (Some(e.to_string()), true),
     };
     RunResult {
         key: job.key(),
@@ -111,6 +132,7 @@ pub fn execute(job: &Job) -> RunResult {
         failed,
         wall_seconds: wall.elapsed().as_secs_f64(),
         steps,
+        transient,
     }
 }
 
@@ -187,9 +209,9 @@ impl Store {
         serde_json::from_str(&text).ok()
     }
 
-    /// Stores a result atomically. Interrupted runs are not stored.
+    /// Stores a result atomically. Transient failures (interruption, I/O) are not stored.
     pub fn put(&self, r: &RunResult) -> Result<()> {
-        if r.failed.as_deref() == Some("interrupted") {
+        if r.transient {
             return Ok(());
         }
         io::write_json(&self.dir.join(format!("{}.json", r.key)), r)

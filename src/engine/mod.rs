@@ -83,6 +83,9 @@ pub struct Simulation {
     pub removed: Vec<(u32, f64)>,
     /// Total energy bound used by the energy check (J), set at the first step.
     energy_ceiling: Option<f64>,
+    /// Kinetic plus potential energy carried away by removed spheres (J), for the energy check.
+    #[serde(default)]
+    removed_energy: f64,
     #[serde(skip)]
     grid: Grid,
     #[serde(skip)]
@@ -146,6 +149,7 @@ impl Simulation {
             steps: 0,
             removed: Vec::new(),
             energy_ceiling: None,
+            removed_energy: 0.0,
             grid: Grid::default(),
             pair_out: Vec::new(),
             pair_touch: Vec::new(),
@@ -234,6 +238,7 @@ impl Simulation {
                 for (k, &kept) in keep.iter().enumerate() {
                     if !kept {
                         self.removed.push((self.particles.id[k], self.time));
+                        self.removed_energy += self.sphere_energy(k);
                     }
                 }
                 self.particles.retain(&keep);
@@ -490,6 +495,15 @@ impl Simulation {
         self.rebuild_due |= due;
     }
 
+    /// Kinetic plus gravitational potential energy of the sphere in `slot` (J).
+    fn sphere_energy(&self, slot: usize) -> f64 {
+        let p = &self.particles;
+        let m = 1.0 / p.inv_mass[slot];
+        0.5 * (m * dot(p.velocity[slot], p.velocity[slot])
+            + dot(p.spin[slot], p.spin[slot]) / p.inv_inertia[slot])
+            - m * dot(self.settings.gravity, p.position[slot])
+    }
+
     /// Kinetic plus gravitational potential energy (J), potential relative to the origin.
     pub fn mechanical_energy(&self) -> f64 {
         let p = &self.particles;
@@ -611,7 +625,7 @@ impl Simulation {
             });
         }
         if let Some(ceiling) = self.energy_ceiling {
-            let energy = self.mechanical_energy();
+            let energy = self.mechanical_energy() + self.removed_energy;
             let moving_walls = self
                 .walls
                 .iter()

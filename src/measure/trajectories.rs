@@ -10,7 +10,7 @@ use super::profiles::interpolate;
 use super::velocity::WallFilter;
 use crate::error::{Error, Result};
 use crate::io;
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// One experimental tracer.
@@ -40,7 +40,7 @@ pub fn parse_tracers(file: &Path, text: &str) -> Result<Vec<Tracer>> {
         Option<([f64; 2], usize)>,
         Vec<(f64, [f64; 2], usize)>,
     );
-    let mut by_id: HashMap<u32, Rows> = HashMap::new();
+    let mut by_id: BTreeMap<u32, Rows> = BTreeMap::new();
     for (line, v) in &table.rows {
         let id = v[col[0]];
         if !(id >= 0.0 && id <= u32::MAX as f64 && id.fract() == 0.0) {
@@ -238,7 +238,7 @@ fn start_tracks(
 /// Appends each track's sphere position in `frame`; a track whose sphere was missing from
 /// an earlier frame (last point before `previous` s) has ended and is not continued.
 fn extend_tracks(tracks: &mut [TracerTrack], frame: &Frame, previous: f64) {
-    let index: HashMap<u32, usize> = frame
+    let index: BTreeMap<u32, usize> = frame
         .ids
         .iter()
         .enumerate()
