@@ -10,10 +10,13 @@ use flumecal::simulate::{self, AreaProbe};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-/// In the sensitive range of this scene: at 19 degrees a base friction above about 0.3 no
-/// longer changes A(t) (spheres on the base roll rather than slide), nor does f_ss above
-/// about 0.35, so a truth there could not be recovered from A(t) at all.
-const TRUTH: [f64; 3] = [0.25, 0.2, 0.1];
+/// The true friction of the twin experiment. What A(t) can tell about it (measured on this
+/// scene, see the issue notes): once the base friction exceeds about 0.25 the base holds the
+/// bottom layer, the outflow shears the bulk and depends on f_ss, while a larger f_sb no
+/// longer changes it; below that the bulk slides on the base and A(t) depends on f_sb but
+/// hardly on f_ss. So here f_ss is identifiable and f_sb only as a lower bound.
+const TRUTH: [f64; 3] = [0.25, 0.3, 0.1];
+const ANGLES: [f64; 2] = [19.0, 29.0];
 
 fn scene() -> Scene {
     Scene::from_file(Path::new("tests/data/calib.toml")).unwrap()
@@ -25,18 +28,26 @@ fn fixture() -> &'static PathBuf {
     DIR.get_or_init(|| {
         let dir = std::env::temp_dir().join(format!("flumecal-calib-{}", std::process::id()));
         std::fs::create_dir_all(dir.join("packings")).unwrap();
-        let s = scene();
-        let (p, record) = packing::fill(&s, 1, true).unwrap();
-        packing::write(&dir.join("packings/a19_s1.csv"), &p, Some(&record)).unwrap();
-        let s = s.with_friction(TRUTH).unwrap();
-        let mut sim = simulate::start(&s, &p).unwrap();
-        let mut probe = AreaProbe::new(&s, &sim);
-        let mut csv = String::from("t,area_ratio\n");
-        for k in 0..=35 {
-            sim.run_until(k as f64 * 0.01).unwrap();
-            csv += &format!("{},{}\n", k as f64 * 0.01, probe.sample(&sim).area_ratio);
+        for angle in ANGLES {
+            let mut s = scene();
+            s.angle = angle;
+            let (p, record) = packing::fill(&s, 1, true).unwrap();
+            packing::write(
+                &dir.join(format!("packings/a{angle}_s1.csv")),
+                &p,
+                Some(&record),
+            )
+            .unwrap();
+            let s = s.with_friction(TRUTH).unwrap();
+            let mut sim = simulate::start(&s, &p).unwrap();
+            let mut probe = AreaProbe::new(&s, &sim);
+            let mut csv = String::from("t,area_ratio\n");
+            for k in 0..=50 {
+                sim.run_until(k as f64 * 0.01).unwrap();
+                csv += &format!("{},{}\n", k as f64 * 0.01, probe.sample(&sim).area_ratio);
+            }
+            std::fs::write(dir.join(format!("area_{angle}.csv")), csv).unwrap();
         }
-        std::fs::write(dir.join("area.csv"), csv).unwrap();
         dir
     })
 }
@@ -44,10 +55,13 @@ fn fixture() -> &'static PathBuf {
 fn config(search: Search, bounds: Bounds) -> CalibrationConfig {
     let dir = fixture();
     CalibrationConfig {
-        targets: vec![Target {
-            angle: 19.0,
-            data: dir.join("area.csv"),
-        }],
+        targets: ANGLES
+            .iter()
+            .map(|&angle| Target {
+                angle,
+                data: dir.join(format!("area_{angle}.csv")),
+            })
+            .collect(),
         scene: scene(),
         bounds,
         search,
@@ -57,20 +71,20 @@ fn config(search: Search, bounds: Bounds) -> CalibrationConfig {
 }
 
 #[test]
-fn twin_experiment_recovers_f_ss_and_f_sb_within_0_05() {
-    // f_sw is held at its true value: in this narrow reservoir the wall and base friction
-    // both brake the outflow and trade off against each other along a valley of equal A(t),
-    // so a single curve cannot pin both (the identifiability report says so when it is
-    // free). With f_sw known, f_ss and f_sb are identifiable.
+fn twin_experiment_recovers_f_ss_within_0_05_and_bounds_f_sb_from_below() {
+    // Joint calibration on the curves at 19 and 29 degrees (see TRUTH). f_sw is held at its
+    // true value: in this narrow reservoir (5 diameters wide) the walls and the base both brake
+    // the outflow and trade off along a valley of nearly equal A(t), so f_sw is not
+    // identifiable together with f_sb here.
     let bounds = Bounds {
         f_ss: [0.08, 0.48],
         f_sb: [0.08, 0.48],
         f_sw: [0.1, 0.1],
     };
     let search = Search {
-        grid_levels: [3, 3, 1],
+        grid_levels: [4, 4, 1],
         nelder_mead_iterations: 10,
-        max_evaluations: 24,
+        max_evaluations: 28,
         ..Default::default()
     };
     let out = fixture().join("twin");
@@ -83,9 +97,11 @@ fn twin_experiment_recovers_f_ss_and_f_sb_within_0_05() {
         f[0],
         TRUTH[0]
     );
+    // f_sb is pinned from below only: a base slipperier than the truth changes A(t) at both
+    // angles, a rougher one does not
     assert!(
-        (f[1] - TRUTH[1]).abs() < 0.05,
-        "f_sb = {} (true {})",
+        f[1] > TRUTH[1] - 0.05,
+        "f_sb = {} (true {}, identifiable as a lower bound)",
         f[1],
         TRUTH[1]
     );
@@ -94,7 +110,7 @@ fn twin_experiment_recovers_f_ss_and_f_sb_within_0_05() {
     assert!(r.evaluations.iter().any(|e| e.stage == Stage::NelderMead));
     assert!(
         out.join("report.json").exists()
-            && out.join("best.svg").exists()
+            && out.join("best_a19.svg").exists()
             && out.join("objective.svg").exists()
     );
     // rerunning reuses every evaluation: nothing is simulated again
@@ -156,7 +172,11 @@ fn blown_up_candidates_are_recorded_as_failed_and_the_calibration_finishes() {
     let r = calibrate(config(search.clone(), bounds), &out, &runner, true).unwrap();
     let failed: Vec<_> = r.evaluations.iter().filter(|e| e.failed).collect();
     assert_eq!(failed.len(), 1);
-    assert_eq!(failed[0].objective, search.failure_penalty);
+    // the penalty counts once per target
+    assert_eq!(
+        failed[0].objective,
+        search.failure_penalty * ANGLES.len() as f64
+    );
     assert!(failed[0].errors[0].contains("numerical failure"));
     assert_eq!(r.best.friction[0], 0.2);
 }

@@ -161,7 +161,8 @@ mod tests {
         let n = std::cell::Cell::new(0);
         let cost = |_f: [f64; 3]| {
             n.set(n.get() + 1);
-            (n.get() < 6).then_some(1.0)
+            // distinct costs, so the simplex never looks converged
+            (n.get() < 6).then_some(1.0 / n.get() as f64)
         };
         nelder_mead([0.2, 0.2, 0.2], [[0.1, 0.5]; 3], 100, 1e-9, &cost);
         assert_eq!(n.get(), 6);
