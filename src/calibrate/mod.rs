@@ -799,7 +799,6 @@ pub fn summary_text(r: &Report) -> String {
         );
     }
     s += &format!("  ({})\n", r.identifiability.note);
-    s += &format!("  ({})\n", r.identifiability.note);
     if !r.identifiability.poorly_determined.is_empty() {
         s += &format!(
             "poorly determined: {}\n",
