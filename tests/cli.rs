@@ -328,3 +328,50 @@ fn ctrl_c_during_simulate_saves_and_the_rerun_resumes_to_the_same_numbers() {
     );
     assert!(!cut.join("checkpoint.json").exists());
 }
+
+#[test]
+fn simulate_takes_the_friction_from_a_calibration_report() {
+    let dir = fixture();
+    let report = dir.join("fake-report.json");
+    std::fs::write(&report, r#"{"best": {"friction": [0.31, 0.21, 0.11]}}"#).unwrap();
+    let out = dir.join("from-report");
+    let o = run(&[
+        "simulate",
+        "--scene",
+        "tests/data/small.toml",
+        "--packing",
+        dir.join("packings/a24_s1.csv").to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+        "--until",
+        "0.01",
+        "--no-frames",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let pairs = &summary["scene"]["pairs"];
+    assert_eq!(pairs["sphere_sphere"]["friction"], 0.31);
+    assert_eq!(pairs["sphere_base"]["friction"], 0.21);
+    assert_eq!(pairs["sphere_wall"]["friction"], 0.11);
+    // a report without a best friction is refused with its path named
+    std::fs::write(&report, "{}").unwrap();
+    let o = run(&[
+        "simulate",
+        "--packing",
+        "p.csv",
+        "--report",
+        report.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("fake-report.json") && stderr(&o).contains("best.friction"),
+        "{}",
+        stderr(&o)
+    );
+}
