@@ -65,6 +65,19 @@ impl Table {
         self.columns.iter().position(|c| c == name)
     }
 
+    /// `value` from `column` at `line` as a non-negative integer id, or an error naming them.
+    pub fn integer_id(&self, line: usize, column: &str, value: f64) -> Result<u32> {
+        if value >= 0.0 && value <= u32::MAX as f64 && value.fract() == 0.0 {
+            Ok(value as u32)
+        } else {
+            Err(self.error(
+                line,
+                column,
+                format!("`{value}` is not a non-negative integer id"),
+            ))
+        }
+    }
+
     /// Error about the value in `row` at `column`.
     pub fn error(&self, line: usize, column: &str, message: impl Into<String>) -> Error {
         Error::input(&self.file, line, column, message)

@@ -95,15 +95,7 @@ pub fn read_frame(path: &Path) -> Result<Frame> {
     };
     let mut seen: HashMap<u32, usize> = HashMap::with_capacity(table.rows.len());
     for (line, v) in &table.rows {
-        let id = v[col[0]];
-        if !(id >= 0.0 && id <= u32::MAX as f64 && id.fract() == 0.0) {
-            return Err(table.error(
-                *line,
-                "id",
-                format!("`{id}` is not a non-negative integer id"),
-            ));
-        }
-        let id = id as u32;
+        let id = table.integer_id(*line, "id", v[col[0]])?;
         if let Some(first) = seen.insert(id, *line) {
             return Err(table.error(
                 *line,

@@ -42,19 +42,12 @@ pub fn parse_tracers(file: &Path, text: &str) -> Result<Vec<Tracer>> {
     );
     let mut by_id: BTreeMap<u32, Rows> = BTreeMap::new();
     for (line, v) in &table.rows {
-        let id = v[col[0]];
-        if !(id >= 0.0 && id <= u32::MAX as f64 && id.fract() == 0.0) {
-            return Err(table.error(
-                *line,
-                "id",
-                format!("`{id}` is not a non-negative integer id"),
-            ));
-        }
+        let id = table.integer_id(*line, "id", v[col[0]])?;
         let (t, p) = (v[col[1]], [v[col[2]], v[col[3]]]);
         if t < 0.0 {
             return Err(table.error(*line, "t", format!("time {t} s must be >= 0")));
         }
-        let entry = by_id.entry(id as u32).or_insert((*line, None, Vec::new()));
+        let entry = by_id.entry(id).or_insert((*line, None, Vec::new()));
         if t == 0.0 {
             if let Some((_, first)) = entry.1 {
                 return Err(table.error(
