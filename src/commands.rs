@@ -261,6 +261,7 @@ pub fn calibrate(
     config: Option<&Path>,
     out: &Path,
     workers: Option<usize>,
+    packing_dir: Option<PathBuf>,
     quiet: bool,
 ) -> Result<crate::calibrate::Report> {
     use crate::calibrate::config::{CalibrationConfig, Target};
@@ -290,6 +291,9 @@ pub fn calibrate(
     }
     if let Some(w) = workers {
         cfg.search.workers = w;
+    }
+    if packing_dir.is_some() {
+        cfg.packing_dir = packing_dir;
     }
     let runner = crate::calibrate::runner::LocalPool::new(cfg.search.workers)?;
     crate::calibrate::calibrate(cfg, out, &runner, quiet)

@@ -124,6 +124,9 @@ enum Command {
         /// Worker threads (0 = one per core), overriding the config.
         #[arg(long)]
         workers: Option<usize>,
+        /// Folder of ready packings `a{angle}_s{seed}.csv` (e.g. data/packings), overriding the config.
+        #[arg(long)]
+        packing_dir: Option<PathBuf>,
         /// No progress bars.
         #[arg(long)]
         quiet: bool,
@@ -255,10 +258,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             config,
             out,
             workers,
+            packing_dir,
             quiet,
         } => {
-            let report =
-                commands::calibrate(&angle, &data, config.as_deref(), &out, workers, quiet)?;
+            let report = commands::calibrate(
+                &angle,
+                &data,
+                config.as_deref(),
+                &out,
+                workers,
+                packing_dir,
+                quiet,
+            )?;
             print!("{}", flumecal::calibrate::summary_text(&report));
             println!("report: {}", out.join("report.json").display());
         }
