@@ -21,8 +21,11 @@ fn main() {
     sim.run_steps(steps).expect("run");
     let wall = start.elapsed().as_secs_f64();
     println!(
-        "{steps} steps of {} spheres in {wall:.2} s: {:.3e} particle-steps/s",
+        "{steps} steps of {} spheres in {wall:.2} s: {:.3e} particle-steps/s; at the end {} candidate pairs, {} touching, {} rebuilds",
         sim.len(),
-        (steps * sim.len() as u64) as f64 / wall
+        (steps * sim.len() as u64) as f64 / wall,
+        sim.neighbors.pairs.len(),
+        sim.contact_count(),
+        sim.neighbors.rebuilds,
     );
 }

@@ -392,12 +392,29 @@ pub fn fast_cbrt(x: f64) -> f64 {
     if !(f64::MIN_POSITIVE..=f64::MAX).contains(&x) {
         return x.cbrt();
     }
-    let mut y = f64::from_bits(x.to_bits() / 3 + 0x2A9F_7893_782D_A1CE);
+    let mut y = cbrt_guess(x);
     for _ in 0..2 {
         let y3 = y * y * y;
         y *= (y3 + 2.0 * x) / (2.0 * y3 + x);
     }
     y
+}
+
+/// Added to a third of the bit pattern in [`cbrt_guess`] (W. Kahan's cube-root bit trick).
+pub const CBRT_MAGIC: u64 = 0x2A9F_7893_782D_A1CE;
+
+/// First guess of the cube root of a positive normal `x`: a third of its bit pattern plus
+/// [`CBRT_MAGIC`] (relative error under 3.2 %). The third is taken in floating point on the
+/// top 53 bits (exact conversions through 2^52), so that the vector kernel
+/// ([`crate::engine::lanes`]) computes the same bits with the same operations.
+#[inline(always)]
+pub fn cbrt_guess(x: f64) -> f64 {
+    const TWO52: f64 = 4_503_599_627_370_496.0;
+    let high = x.to_bits() >> 11;
+    let as_float = f64::from_bits(high | TWO52.to_bits()) - TWO52;
+    let third = as_float / 3.0 + TWO52;
+    let q = third.to_bits().wrapping_sub(TWO52.to_bits());
+    f64::from_bits((q << 11).wrapping_add(CBRT_MAGIC))
 }
 
 /// The derived constants of all three pair kinds, indexed by [`PairKind::index`].
@@ -513,6 +530,38 @@ mod tests {
             assert_eq!(fast_cbrt(v).to_bits(), v.cbrt().to_bits());
         }
         assert!(fast_cbrt(f64::NAN).is_nan());
+        // the lane versions agree bit for bit, special values included
+        use crate::engine::lanes::{cbrt, Lanes, Portable, LANES};
+        let xs = [
+            0.0,
+            -0.0,
+            1e-310,
+            3.7,
+            1e300,
+            f64::INFINITY,
+            -2.0,
+            0.125,
+            17.0,
+            1e-3,
+            2.5,
+            8.0,
+            f64::NAN,
+            7e-5,
+            123.4,
+            1.0,
+        ];
+        for chunk in xs.chunks(LANES) {
+            let lanes: [f64; LANES] = chunk.try_into().unwrap();
+            let y = cbrt(Portable(lanes)).to_array();
+            for l in 0..LANES {
+                assert_eq!(
+                    y[l].to_bits(),
+                    fast_cbrt(lanes[l]).to_bits(),
+                    "x = {}",
+                    lanes[l]
+                );
+            }
+        }
     }
 
     #[test]

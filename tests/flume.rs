@@ -61,7 +61,7 @@ fn gate_closed_nothing_leaves_and_the_packing_rests() {
             v.iter().copied().fold(0.0, f64::max),
         )
     };
-    sim.run_until(0.8).unwrap();
+    sim.run_until(1.5).unwrap();
     assert_eq!(sim.len(), 200);
     for p in &sim.particles.position {
         assert!(
@@ -69,8 +69,9 @@ fn gate_closed_nothing_leaves_and_the_packing_rests() {
             "a sphere left the closed reservoir: {p:?}"
         );
     }
-    // restarted without contact history the packing shifts a little (a rattler rolls for a
-    // few tenths of a second), then rests: mean speed below 0.1 mm/s, none above 1 mm/s
+    // restarted without contact history the packing shifts a little (a rattler rolls and
+    // drops for up to about a second: how long depends chaotically on round-off), then rests:
+    // mean speed below 0.1 mm/s, none above 1 mm/s
     let (mean, max) = speeds(&sim);
     assert!(
         mean < 1e-4 && max < 1e-3,

@@ -3,23 +3,28 @@
 //! - [`state`]: particle arrays (structure of arrays);
 //! - [`walls`]: finite rectangular walls;
 //! - [`neighbor`]: cell grid and Verlet pair list with contact history;
-//! - [`forces`]: the contact law for one contact;
+//! - [`forces`]: the contact law for one contact (walls use it directly);
+//! - [`pairs`]: the sphere-sphere pass, blocks of slots and a batched SIMD kernel;
+//! - [`lanes`]: the lane types of that kernel;
 //! - this module: [`Simulation`], which runs the step loop.
 //!
 //! One step is velocity Verlet in three flat passes: (1) half kick and drift of every sphere,
-//! (2) the force of every candidate pair, written into per-pair slots, (3) for every sphere the
-//! sum of its pair forces in a fixed order, its wall contacts, gravity and the second half kick.
-//! Each pass is parallel over independent items and no sum depends on the thread count, so runs
-//! are bit-identical on any number of threads.
+//! (2) the pair pass: per block of slots, the forces of the touching candidate pairs summed into
+//! the block's spheres, forces on spheres of later blocks into cross slots, (3) for every
+//! sphere its cross slots in pair order, its wall contacts and the second half kick. The
+//! blocks and every summation order are fixed by the slots alone, so runs are bit-identical on
+//! any number of threads (and on CPUs with or without AVX2).
 
 pub mod forces;
+pub mod lanes;
 pub mod neighbor;
+pub mod pairs;
 pub mod state;
 pub mod walls;
 
 use crate::contact::{ContactTable, PairKind};
 use crate::error::{Error, Result};
-use forces::{contact_force, sphere_sphere, sphere_wall};
+use forces::{contact_force, sphere_wall};
 use neighbor::{Grid, NeighborList};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -88,18 +93,15 @@ pub struct Simulation {
     removed_energy: f64,
     #[serde(skip)]
     grid: Grid,
+    /// Block layout of the pair list (see [`pairs`]).
     #[serde(skip)]
-    pair_out: Vec<PairOut>,
-    /// 1 where the pair touched at the last force evaluation; the `pair_out` slots of the
-    /// others are zero.
+    layout: pairs::Layout,
+    /// Cross slots of the pair pass.
     #[serde(skip)]
-    pair_touch: Vec<u8>,
-    /// `neighbors.rebuilds` when `pair_out` and `pair_touch` were last reset.
-    #[serde(skip)]
-    pair_list_seen: Option<u64>,
+    cross: Vec<pairs::Cross>,
     #[serde(skip)]
     planes: Vec<Plane>,
-    /// One thread: per-sphere sums of the pair forces and torques.
+    /// Per-sphere sums of gravity and the own-block pair forces, and of the pair torques.
     #[serde(skip)]
     sum_force: Vec<[f64; 3]>,
     #[serde(skip)]
@@ -151,9 +153,8 @@ impl Simulation {
             energy_ceiling: None,
             removed_energy: 0.0,
             grid: Grid::default(),
-            pair_out: Vec::new(),
-            pair_touch: Vec::new(),
-            pair_list_seen: None,
+            layout: pairs::Layout::default(),
+            cross: Vec::new(),
             planes: Vec::new(),
             sum_force: Vec::new(),
             sum_torque: Vec::new(),
@@ -176,18 +177,22 @@ impl Simulation {
 
     /// Advances `n` steps.
     pub fn run_steps(&mut self, n: u64) -> Result<()> {
-        for _ in 0..n {
-            self.step()?;
-        }
-        Ok(())
+        on_pool(|| {
+            for _ in 0..n {
+                self.step()?;
+            }
+            Ok(())
+        })
     }
 
     /// Advances until the simulated time reaches `t_end` (s) (to within half a step).
     pub fn run_until(&mut self, t_end: f64) -> Result<()> {
-        while self.time + 0.5 * self.settings.time_step < t_end {
-            self.step()?;
-        }
-        Ok(())
+        on_pool(|| {
+            while self.time + 0.5 * self.settings.time_step < t_end {
+                self.step()?;
+            }
+            Ok(())
+        })
     }
 
     /// Advances one time step.
@@ -343,53 +348,36 @@ impl Simulation {
             self.refresh_near_walls();
         }
         let dt = self.settings.time_step;
-        let serial = rayon::current_num_threads() == 1;
+        let parallel = rayon::current_num_threads() > 1;
         let nl = &mut self.neighbors;
-        let n_pairs = nl.pairs.len();
-        if self.pair_list_seen != Some(nl.rebuilds) || self.pair_out.len() != n_pairs {
-            // a new list: pair indices changed, start from all-zero slots
-            self.pair_out.clear();
-            self.pair_out.resize(n_pairs, PairOut::default());
-            self.pair_touch.clear();
-            self.pair_touch.resize(n_pairs, 0);
-            self.pair_list_seen = Some(nl.rebuilds);
-        }
-        let params = *self.contact.get(PairKind::SphereSphere);
+        let n = self.particles.len();
+        self.layout.update(&nl.pairs, n, nl.rebuilds);
+        self.cross
+            .resize(self.layout.cross_count(), pairs::Cross::default());
+        self.sum_force.resize(n, [0.0; 3]);
+        self.sum_torque.resize(n, [0.0; 3]);
         let p = &self.particles;
-        let pairs = &nl.pairs;
-        let out = &mut self.pair_out[..n_pairs];
-        if serial {
-            // one thread: sum the pair forces straight into per-sphere accumulators, in pair
-            // order, which is the order the parallel gather sums them in (see pair_scatter)
-            self.sum_force.clear();
-            self.sum_force.extend(
-                self.mass
-                    .iter()
-                    .map(|&m| gravity_force(self.settings.gravity, m)),
-            );
-            self.sum_torque.clear();
-            self.sum_torque.resize(p.len(), [0.0; 3]);
-            pair_scatter(
-                p,
-                pairs,
-                &mut nl.shear,
-                &mut self.sum_force,
-                &mut self.sum_torque,
-                &params,
-                dt,
-            );
-            // pair_out is not kept up to date here: reset it before the next parallel pass
-            self.pair_list_seen = None;
-        } else {
-            nl.shear
-                .par_chunks_mut(CHUNK)
-                .zip(out.par_chunks_mut(CHUNK))
-                .zip(self.pair_touch.par_chunks_mut(CHUNK))
-                .enumerate()
-                .for_each(|(c, ((shear, out), touch))| {
-                    pair_chunk(p, &pairs[c * CHUNK..], shear, out, touch, &params, dt);
-                });
-        }
+        let pass = pairs::PairPass {
+            position: &p.position,
+            velocity: &p.velocity,
+            spin: &p.spin,
+            radius: &p.radius,
+            mass: &self.mass,
+            gravity: self.settings.gravity,
+            pairs: &nl.pairs,
+            layout: &self.layout,
+            params: self.contact.get(PairKind::SphereSphere),
+            dt,
+        };
+        pass.run(
+            pairs::PairSums {
+                shear: &mut nl.shear,
+                cross: &mut self.cross,
+                force: &mut self.sum_force,
+                torque: &mut self.sum_torque,
+            },
+            parallel,
+        );
 
         let n_walls = self.walls.len().max(1);
         let Particles {
@@ -415,26 +403,21 @@ impl Simulation {
             walls: &self.walls,
             planes: &self.planes,
             near_walls: &self.near_walls,
-            sums: None,
+            sum_force: &self.sum_force,
+            sum_torque: &self.sum_torque,
+            cross: &self.cross,
+            cross_start: &self.layout.entry_start,
+            cross_entries: &self.layout.entries,
             contact: &self.contact,
-            gravity: self.settings.gravity,
-            start: &nl.start,
-            entries: &nl.entries,
-            pair_out: &self.pair_out,
             position,
             radius,
-            mass: &self.mass,
             inv_mass,
             inv_inertia,
             half: if kick { 0.5 * dt } else { 0.0 },
             dt,
             n_walls,
         };
-        if serial {
-            let ctx = Gather {
-                sums: Some((&self.sum_force, &self.sum_torque)),
-                ..ctx
-            };
+        if !parallel {
             ctx.chunk(0, force, torque, velocity, spin, &mut self.wall_shear);
         } else {
             force
@@ -654,6 +637,18 @@ impl Simulation {
     }
 }
 
+/// Runs `work` on a thread of the current rayon pool when it has several threads, so that the
+/// parallel passes of each step split work between threads of the pool that are already
+/// awake, rather than handing every pass over from a thread outside it.
+fn on_pool<R: Send>(work: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_num_threads() > 1 && rayon::current_thread_index().is_none() {
+        // the closure of `rayon::scope` runs on a thread of the pool
+        rayon::scope(|_| work())
+    } else {
+        work()
+    }
+}
+
 /// Contact of a sphere with an active wall, approached from the wall's front side.
 #[inline(always)]
 fn wall_contact(
@@ -764,24 +759,22 @@ struct Plane {
     wall: usize,
 }
 
-/// Per-sphere force and torque sums of the pair contacts.
-type Sums<'a> = (&'a [[f64; 3]], &'a [[f64; 3]]);
-
 /// Inputs of the gather pass.
 struct Gather<'a> {
-    /// Per-sphere pair-force and torque sums already made (one thread), else summed here.
-    sums: Option<Sums<'a>>,
     walls: &'a [Wall],
     planes: &'a [Plane],
     near_walls: &'a [u64],
+    /// Gravity plus own-block pair forces per sphere (see [`pairs`]).
+    sum_force: &'a [[f64; 3]],
+    /// Own-block pair torques per sphere.
+    sum_torque: &'a [[f64; 3]],
+    /// Cross slots, and each sphere's list of them.
+    cross: &'a [pairs::Cross],
+    cross_start: &'a [u32],
+    cross_entries: &'a [u32],
     contact: &'a ContactTable,
-    gravity: [f64; 3],
-    start: &'a [u32],
-    entries: &'a [u32],
-    pair_out: &'a [PairOut],
     position: &'a [[f64; 3]],
     radius: &'a [f64],
-    mass: &'a [f64],
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
     half: f64,
@@ -790,8 +783,8 @@ struct Gather<'a> {
 }
 
 impl Gather<'_> {
-    /// Sums of pair forces in list order, wall contacts, gravity and the second half kick of
-    /// the spheres from slot `first` on.
+    /// Own-block sums plus cross slots in pair order, wall contacts, and the second half kick
+    /// of the spheres from slot `first` on.
     #[inline(always)]
     fn chunk(
         &self,
@@ -805,24 +798,13 @@ impl Gather<'_> {
         let n_walls = self.n_walls;
         for k in 0..force.len() {
             let slot = first + k;
-            let (mut f, mut t) = match self.sums {
-                Some((sf, st)) => (sf[slot], st[slot]),
-                None => {
-                    let mut f = gravity_force(self.gravity, self.mass[slot]);
-                    let mut t = [0.0; 3];
-                    let range = self.start[slot] as usize..self.start[slot + 1] as usize;
-                    // slots of pairs not in contact are zero, so every entry is summed without
-                    // a branch: the force times +1 or -1 (exact), the torque of its role
-                    for &e in &self.entries[range] {
-                        let out = &self.pair_out[(e >> 1) as usize];
-                        let role = (e & 1) as usize;
-                        let sign = 1.0 - 2.0 * role as f64;
-                        f = add(f, scale(out.force, sign));
-                        t = add(t, out.torque[role]);
-                    }
-                    (f, t)
-                }
-            };
+            let (mut f, mut t) = (self.sum_force[slot], self.sum_torque[slot]);
+            let range = self.cross_start[slot] as usize..self.cross_start[slot + 1] as usize;
+            for &c in &self.cross_entries[range] {
+                let cross = &self.cross[c as usize];
+                f = add(f, cross.force);
+                t = add(t, cross.torque);
+            }
             let pos = self.position[slot];
             let r = self.radius[slot];
             let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
@@ -904,130 +886,6 @@ impl Gather<'_> {
                 let out = contact_force(&touch, self.contact.get(wall.kind), shear, dt);
                 *f = add(*f, out.force);
                 *t = add(*t, out.torque_first);
-            }
-        }
-    }
-}
-
-/// One thread: the forces of all candidate pairs, summed in pair order into `sum_force` (which
-/// starts at [`gravity_force`]) and `sum_torque` (starting at +0.0). For each sphere this is
-/// the sequence of additions the parallel gather makes, bit for bit: the gather adds, in pair
-/// order, F (first sphere) or F * -1 (second; x + F * -1 == x - F exactly) and the torque,
-/// and for a pair not in contact the zero slot, i.e. +0.0 or -0.0. Adding a signed zero can
-/// only turn a -0.0 sum into +0.0, and in round-to-nearest a sum is -0.0 only if every term
-/// so far was -0.0; as both sums start from values that are not -0.0, those additions are
-/// no-ops and are skipped here.
-fn pair_scatter(
-    p: &Particles,
-    pairs: &[neighbor::Pair],
-    shear: &mut [[f64; 3]],
-    sum_force: &mut [[f64; 3]],
-    sum_torque: &mut [[f64; 3]],
-    params: &crate::contact::PairParams,
-    dt: f64,
-) {
-    let n = shear.len();
-    let pairs = &pairs[..n];
-    let (position, radius) = (&p.position[..], &p.radius[..]);
-    let (velocity, spin) = (&p.velocity[..], &p.spin[..]);
-    for k in 0..n {
-        let (i, j) = (pairs[k].i as usize, pairs[k].j as usize);
-        let (pi, pj) = (position[i], position[j]);
-        let d = sub(pj, pi);
-        let reach = radius[i] + radius[j];
-        let touch = if dot(d, d) >= reach * reach {
-            None
-        } else {
-            sphere_sphere(
-                pi,
-                pj,
-                radius[i],
-                radius[j],
-                velocity[i],
-                velocity[j],
-                spin[i],
-                spin[j],
-            )
-        };
-        match touch {
-            Some(c) => {
-                let cf = contact_force(&c, params, &mut shear[k], dt);
-                sum_force[i] = add(sum_force[i], cf.force);
-                sum_force[j] = sub(sum_force[j], cf.force);
-                sum_torque[i] = add(sum_torque[i], cf.torque_first);
-                sum_torque[j] = add(sum_torque[j], cf.torque_second);
-            }
-            None => shear[k] = [0.0; 3],
-        }
-    }
-}
-
-/// Gravity force m g of a sphere, with -0.0 components made +0.0 (so that the force sums of
-/// the one- and many-thread paths agree bit for bit; see [`pair_scatter`]).
-#[inline(always)]
-fn gravity_force(gravity: [f64; 3], mass: f64) -> [f64; 3] {
-    add(scale(gravity, mass), [0.0; 3])
-}
-
-/// Force on the first sphere of a pair and the torques on both (index 0 first, 1 second).
-#[derive(Debug, Clone, Copy, Default)]
-struct PairOut {
-    force: [f64; 3],
-    torque: [[f64; 3]; 2],
-}
-
-/// Forces of a run of candidate pairs into their slots; `touch` marks the pairs in contact,
-/// the slots of the others are (kept) zero.
-fn pair_chunk(
-    p: &Particles,
-    pairs: &[neighbor::Pair],
-    shear: &mut [[f64; 3]],
-    out: &mut [PairOut],
-    touch: &mut [u8],
-    params: &crate::contact::PairParams,
-    dt: f64,
-) {
-    let n = shear.len();
-    let (pairs, out, touch) = (&pairs[..n], &mut out[..n], &mut touch[..n]);
-    let (position, radius) = (&p.position[..], &p.radius[..]);
-    let (velocity, spin) = (&p.velocity[..], &p.spin[..]);
-    for k in 0..n {
-        let (i, j) = (pairs[k].i as usize, pairs[k].j as usize);
-        let (pi, pj) = (position[i], position[j]);
-        let d = sub(pj, pi);
-        let reach = radius[i] + radius[j];
-        if dot(d, d) >= reach * reach {
-            shear[k] = [0.0; 3];
-            if touch[k] != 0 {
-                out[k] = PairOut::default();
-                touch[k] = 0;
-            }
-            continue;
-        }
-        match sphere_sphere(
-            pi,
-            pj,
-            radius[i],
-            radius[j],
-            velocity[i],
-            velocity[j],
-            spin[i],
-            spin[j],
-        ) {
-            Some(c) => {
-                let cf = contact_force(&c, params, &mut shear[k], dt);
-                out[k] = PairOut {
-                    force: cf.force,
-                    torque: [cf.torque_first, cf.torque_second],
-                };
-                touch[k] = 1;
-            }
-            None => {
-                shear[k] = [0.0; 3];
-                if touch[k] != 0 {
-                    out[k] = PairOut::default();
-                    touch[k] = 0;
-                }
             }
         }
     }

@@ -16,18 +16,13 @@ pub struct Pair {
     pub j: u32,
 }
 
-/// The Verlet list and the per-sphere index of it used to gather forces.
+/// The Verlet list with its contact history.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct NeighborList {
     /// Candidate pairs (centres closer than R_i + R_j + skin at the last rebuild).
     pub pairs: Vec<Pair>,
     /// Stored tangential spring force of each pair, the force on `i` (N); zero when not touching.
     pub shear: Vec<[f64; 3]>,
-    /// For sphere k, `entries[start[k]..start[k+1]]` are its pairs: pair index << 1 | role
-    /// (role 0 = it is `i`, 1 = it is `j`), in pair order.
-    pub start: Vec<u32>,
-    /// See `start`.
-    pub entries: Vec<u32>,
     /// Centres at the last rebuild (m).
     pub reference: Vec<[f64; 3]>,
     /// Skin distance (m).
@@ -158,7 +153,6 @@ impl NeighborList {
                 Err(_) => [0.0; 3],
             }
         }));
-        self.build_index(n);
         self.reference.clear();
         self.reference.extend_from_slice(&particles.position);
         self.rebuilds += 1;
@@ -182,27 +176,6 @@ impl NeighborList {
             .collect();
         h.sort_unstable_by_key(|x| (x.0, x.1));
         h
-    }
-
-    fn build_index(&mut self, n: usize) {
-        self.start.clear();
-        self.start.resize(n + 1, 0);
-        for p in &self.pairs {
-            self.start[p.i as usize + 1] += 1;
-            self.start[p.j as usize + 1] += 1;
-        }
-        for k in 0..n {
-            self.start[k + 1] += self.start[k];
-        }
-        self.entries.clear();
-        self.entries.resize(self.start[n] as usize, 0);
-        let mut fill = self.start.clone();
-        for (k, p) in self.pairs.iter().enumerate() {
-            for (slot, role) in [(p.i, 0u32), (p.j, 1u32)] {
-                self.entries[fill[slot as usize] as usize] = (k as u32) << 1 | role;
-                fill[slot as usize] += 1;
-            }
-        }
     }
 }
 
@@ -259,7 +232,6 @@ mod tests {
         let mut nl = NeighborList::new(0.002);
         nl.rebuild(&p, &p.id.clone(), &mut Grid::default());
         assert_eq!(nl.pairs, vec![Pair { i: 0, j: 1 }]);
-        assert_eq!(nl.start, vec![0, 1, 2, 2]);
     }
 
     #[test]

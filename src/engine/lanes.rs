@@ -1,0 +1,430 @@
+//! Fixed-width lane types for the batched contact kernel: a [`Lanes`] value holds one `f64` per
+//! contact of a batch, a [`V3`] a 3-vector per contact.
+//!
+//! Two implementations with identical results: [`Portable`] (plain arrays, any CPU) and, on
+//! x86-64, [`Avx`] (AVX intrinsics, used only after the CPU has been checked at run time).
+//! Every operation is the plain IEEE operation lane by lane (no fused multiply-add, no
+//! reassociation, `max` and the comparisons defined as the x86 instructions define them), so a
+//! run gives the same numbers whichever implementation the CPU gets.
+
+use std::ops::{Add, Div, Mul, Neg, Sub};
+
+/// Contacts per batch (a multiple of 4: whole AVX registers).
+pub const LANES: usize = 4;
+
+/// One `f64` per lane.
+pub trait Lanes:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+{
+    /// The same value in every lane.
+    fn splat(x: f64) -> Self;
+    /// Lane l holds `a[l]`.
+    fn from_array(a: [f64; LANES]) -> Self;
+    /// The lanes as an array.
+    fn to_array(self) -> [f64; LANES];
+    /// Square root per lane.
+    fn sqrt(self) -> Self;
+    /// Per lane: `self` if self > o, else `o` (the x86 `maxpd` rule; `o` when either is NaN).
+    fn max(self, o: Self) -> Self;
+    /// Per lane: `yes` where a > b, else `no`.
+    fn where_gt(a: Self, b: Self, yes: Self, no: Self) -> Self;
+    /// Per lane: `yes` where a != b (true when either is NaN), else `no`.
+    fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self;
+    /// Per lane: `yes` where a == b, else `no`.
+    fn where_eq(a: Self, b: Self, yes: Self, no: Self) -> Self;
+    /// Per lane: the initial guess of [`crate::contact::fast_cbrt`] (bit pattern / 3 plus a
+    /// magic constant), for x > 0 normal.
+    fn cbrt_guess(self) -> Self;
+    /// True if any lane is not zero and outside the normal range [MIN_POSITIVE, MAX].
+    fn any_abnormal(self) -> bool;
+}
+
+/// [`crate::contact::fast_cbrt`] per lane, bit for bit (the same operations in each lane).
+#[inline(always)]
+pub fn cbrt<T: Lanes>(x: T) -> T {
+    let mut y = x.cbrt_guess();
+    let two = T::splat(2.0);
+    for _ in 0..2 {
+        let y3 = y * y * y;
+        y = y * ((y3 + two * x) / (two * y3 + x));
+    }
+    let zero = T::splat(0.0);
+    y = T::where_eq(x, zero, x, y);
+    if x.any_abnormal() {
+        let (xs, mut ys) = (x.to_array(), y.to_array());
+        for l in 0..LANES {
+            if xs[l] != 0.0 && !(f64::MIN_POSITIVE..=f64::MAX).contains(&xs[l]) {
+                ys[l] = xs[l].cbrt();
+            }
+        }
+        y = T::from_array(ys);
+    }
+    y
+}
+
+/// Plain arrays: works on every CPU.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Portable(pub [f64; LANES]);
+
+macro_rules! portable_op {
+    ($trait:ident, $method:ident, $op:tt) => {
+        impl $trait for Portable {
+            type Output = Portable;
+            #[inline(always)]
+            fn $method(self, o: Portable) -> Portable {
+                Portable(std::array::from_fn(|l| self.0[l] $op o.0[l]))
+            }
+        }
+    };
+}
+portable_op!(Add, add, +);
+portable_op!(Sub, sub, -);
+portable_op!(Mul, mul, *);
+portable_op!(Div, div, /);
+
+impl Neg for Portable {
+    type Output = Portable;
+    #[inline(always)]
+    fn neg(self) -> Portable {
+        Portable(self.0.map(|x| -x))
+    }
+}
+
+impl Lanes for Portable {
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        Portable([x; LANES])
+    }
+    #[inline(always)]
+    fn from_array(a: [f64; LANES]) -> Self {
+        Portable(a)
+    }
+    #[inline(always)]
+    fn to_array(self) -> [f64; LANES] {
+        self.0
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        Portable(self.0.map(f64::sqrt))
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        Portable(std::array::from_fn(|l| {
+            if self.0[l] > o.0[l] {
+                self.0[l]
+            } else {
+                o.0[l]
+            }
+        }))
+    }
+    #[inline(always)]
+    fn where_gt(a: Self, b: Self, yes: Self, no: Self) -> Self {
+        Portable(std::array::from_fn(|l| {
+            if a.0[l] > b.0[l] {
+                yes.0[l]
+            } else {
+                no.0[l]
+            }
+        }))
+    }
+    #[inline(always)]
+    fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self {
+        Portable(std::array::from_fn(|l| {
+            if a.0[l] != b.0[l] {
+                yes.0[l]
+            } else {
+                no.0[l]
+            }
+        }))
+    }
+    #[inline(always)]
+    fn where_eq(a: Self, b: Self, yes: Self, no: Self) -> Self {
+        Portable(std::array::from_fn(|l| {
+            if a.0[l] == b.0[l] {
+                yes.0[l]
+            } else {
+                no.0[l]
+            }
+        }))
+    }
+    #[inline(always)]
+    fn cbrt_guess(self) -> Self {
+        Portable(self.0.map(crate::contact::cbrt_guess))
+    }
+    #[inline(always)]
+    fn any_abnormal(self) -> bool {
+        self.0
+            .iter()
+            .any(|&x| x != 0.0 && !(f64::MIN_POSITIVE..=f64::MAX).contains(&x))
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+pub use avx::Avx;
+
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    //! AVX intrinsics. Every function here is `#[inline(always)]` and is only ever inlined into
+    //! a function compiled with `#[target_feature(enable = "avx2")]` that runs after the CPU
+    //! has been checked (see `super::super::pairs`); that is what makes the `unsafe` blocks
+    //! sound.
+
+    use super::{Lanes, LANES};
+    use crate::contact::CBRT_MAGIC;
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Neg, Sub};
+
+    /// AVX registers per batch.
+    const REGS: usize = LANES / 4;
+
+    /// [`LANES`] `f64` lanes in AVX registers of four.
+    #[derive(Debug, Clone, Copy)]
+    pub struct Avx([__m256d; REGS]);
+
+    /// Applies a two-operand intrinsic register by register.
+    macro_rules! both {
+        ($f:expr, $a:expr, $b:expr) => {
+            Avx(std::array::from_fn(|r| $f($a.0[r], $b.0[r])))
+        };
+    }
+
+    macro_rules! avx_op {
+        ($trait:ident, $method:ident, $intrinsic:ident) => {
+            impl $trait for Avx {
+                type Output = Avx;
+                #[inline(always)]
+                fn $method(self, o: Avx) -> Avx {
+                    // SAFETY: see the module doc.
+                    unsafe { both!($intrinsic, self, o) }
+                }
+            }
+        };
+    }
+    avx_op!(Add, add, _mm256_add_pd);
+    avx_op!(Sub, sub, _mm256_sub_pd);
+    avx_op!(Mul, mul, _mm256_mul_pd);
+    avx_op!(Div, div, _mm256_div_pd);
+
+    impl Neg for Avx {
+        type Output = Avx;
+        #[inline(always)]
+        fn neg(self) -> Avx {
+            // flips the sign bit, as scalar negation does
+            // SAFETY: see the module doc.
+            unsafe { both!(_mm256_xor_pd, self, Avx::splat(-0.0)) }
+        }
+    }
+
+    const _: () = assert!(LANES % 4 == 0);
+
+    /// `yes` where the mask lane is all ones, else `no`.
+    #[inline(always)]
+    fn blend(mask: [__m256d; REGS], yes: Avx, no: Avx) -> Avx {
+        // SAFETY: see the module doc.
+        unsafe {
+            Avx(std::array::from_fn(|r| {
+                _mm256_blendv_pd(no.0[r], yes.0[r], mask[r])
+            }))
+        }
+    }
+
+    impl Lanes for Avx {
+        #[inline(always)]
+        fn splat(x: f64) -> Self {
+            // SAFETY: see the module doc.
+            unsafe { Avx([_mm256_set1_pd(x); REGS]) }
+        }
+        #[inline(always)]
+        fn from_array(a: [f64; LANES]) -> Self {
+            // SAFETY: see the module doc.
+            unsafe {
+                Avx(std::array::from_fn(|r| {
+                    _mm256_setr_pd(a[4 * r], a[4 * r + 1], a[4 * r + 2], a[4 * r + 3])
+                }))
+            }
+        }
+        #[inline(always)]
+        fn to_array(self) -> [f64; LANES] {
+            let mut a = [0.0; LANES];
+            // SAFETY: see the module doc; `a` has room for four f64 per register.
+            unsafe {
+                for r in 0..REGS {
+                    _mm256_storeu_pd(a.as_mut_ptr().add(4 * r), self.0[r]);
+                }
+            }
+            a
+        }
+        #[inline(always)]
+        fn sqrt(self) -> Self {
+            // SAFETY: see the module doc.
+            unsafe {
+                let mut out = self;
+                for r in 0..REGS {
+                    out.0[r] = _mm256_sqrt_pd(self.0[r]);
+                }
+                out
+            }
+        }
+        #[inline(always)]
+        fn max(self, o: Self) -> Self {
+            // SAFETY: see the module doc.
+            unsafe { both!(_mm256_max_pd, self, o) }
+        }
+        #[inline(always)]
+        fn where_gt(a: Self, b: Self, yes: Self, no: Self) -> Self {
+            // SAFETY: see the module doc.
+            unsafe { blend(both!(_mm256_cmp_pd::<_CMP_GT_OQ>, a, b).0, yes, no) }
+        }
+        #[inline(always)]
+        fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self {
+            // SAFETY: see the module doc.
+            unsafe { blend(both!(_mm256_cmp_pd::<_CMP_NEQ_UQ>, a, b).0, yes, no) }
+        }
+        #[inline(always)]
+        fn where_eq(a: Self, b: Self, yes: Self, no: Self) -> Self {
+            // SAFETY: see the module doc.
+            unsafe { blend(both!(_mm256_cmp_pd::<_CMP_EQ_OQ>, a, b).0, yes, no) }
+        }
+        #[inline(always)]
+        fn cbrt_guess(self) -> Self {
+            let mut out = self;
+            for r in 0..REGS {
+                out.0[r] = cbrt_guess4(self.0[r]);
+            }
+            out
+        }
+        #[inline(always)]
+        fn any_abnormal(self) -> bool {
+            let mut any = false;
+            for r in 0..REGS {
+                any |= abnormal4(self.0[r]);
+            }
+            any
+        }
+    }
+
+    /// contact::cbrt_guess of four lanes, with the same steps: (bits >> 11) to f64 exactly
+    /// via the 2^52 trick, divide by 3, round to an integer via 2^52 again, shift back, add
+    /// the magic constant.
+    #[inline(always)]
+    fn cbrt_guess4(x: __m256d) -> __m256d {
+        // SAFETY: see the module doc.
+        unsafe {
+            let two52 = _mm256_set1_pd(4_503_599_627_370_496.0);
+            let two52_bits = _mm256_castpd_si256(two52);
+            let high = _mm256_srli_epi64::<11>(_mm256_castpd_si256(x));
+            let as_float = _mm256_sub_pd(
+                _mm256_castsi256_pd(_mm256_or_si256(high, two52_bits)),
+                two52,
+            );
+            let third = _mm256_add_pd(_mm256_div_pd(as_float, _mm256_set1_pd(3.0)), two52);
+            let q = _mm256_sub_epi64(_mm256_castpd_si256(third), two52_bits);
+            let bits = _mm256_add_epi64(
+                _mm256_slli_epi64::<11>(q),
+                _mm256_set1_epi64x(CBRT_MAGIC as i64),
+            );
+            _mm256_castsi256_pd(bits)
+        }
+    }
+
+    /// True if any of four lanes is neither zero nor a positive normal number.
+    #[inline(always)]
+    fn abnormal4(x: __m256d) -> bool {
+        // SAFETY: see the module doc.
+        unsafe {
+            let normal = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(x, _mm256_set1_pd(f64::MIN_POSITIVE)),
+                _mm256_cmp_pd::<_CMP_LE_OQ>(x, _mm256_set1_pd(f64::MAX)),
+            );
+            let zero = _mm256_cmp_pd::<_CMP_EQ_OQ>(x, _mm256_setzero_pd());
+            _mm256_movemask_pd(_mm256_or_pd(normal, zero)) != 0b1111
+        }
+    }
+}
+
+/// A 3-vector per lane, stored by component.
+#[derive(Debug, Clone, Copy)]
+pub struct V3<T>(pub [T; 3]);
+
+impl<T: Lanes> Add for V3<T> {
+    type Output = V3<T>;
+    #[inline(always)]
+    fn add(self, o: V3<T>) -> V3<T> {
+        V3([self.0[0] + o.0[0], self.0[1] + o.0[1], self.0[2] + o.0[2]])
+    }
+}
+
+impl<T: Lanes> Sub for V3<T> {
+    type Output = V3<T>;
+    #[inline(always)]
+    fn sub(self, o: V3<T>) -> V3<T> {
+        V3([self.0[0] - o.0[0], self.0[1] - o.0[1], self.0[2] - o.0[2]])
+    }
+}
+
+impl<T: Lanes> V3<T> {
+    /// Zero in every lane.
+    #[inline(always)]
+    pub fn zero() -> Self {
+        V3([T::splat(0.0); 3])
+    }
+
+    /// Lane l holds `v[l]`.
+    #[inline(always)]
+    pub fn gather(v: [[f64; 3]; LANES]) -> Self {
+        V3(std::array::from_fn(|a| {
+            T::from_array(std::array::from_fn(|l| v[l][a]))
+        }))
+    }
+
+    /// The vectors of all lanes.
+    #[inline(always)]
+    pub fn scatter(self) -> [[f64; 3]; LANES] {
+        let [x, y, z] = self.0.map(T::to_array);
+        std::array::from_fn(|l| [x[l], y[l], z[l]])
+    }
+
+    /// a . b, summed x + y + z as [`super::state::dot`].
+    #[inline(always)]
+    pub fn dot(self, o: Self) -> T {
+        self.0[0] * o.0[0] + self.0[1] * o.0[1] + self.0[2] * o.0[2]
+    }
+
+    /// a x b, as [`super::state::cross`].
+    #[inline(always)]
+    pub fn cross(self, o: Self) -> Self {
+        let (a, b) = (self.0, o.0);
+        V3([
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ])
+    }
+
+    /// s a per lane.
+    #[inline(always)]
+    pub fn scale(self, s: T) -> Self {
+        V3([self.0[0] * s, self.0[1] * s, self.0[2] * s])
+    }
+
+    /// Per lane: `yes` where a > b, else `no`.
+    #[inline(always)]
+    pub fn where_gt(a: T, b: T, yes: Self, no: Self) -> Self {
+        V3(std::array::from_fn(|k| {
+            T::where_gt(a, b, yes.0[k], no.0[k])
+        }))
+    }
+
+    /// Per lane: `yes` where a != b, else `no`.
+    #[inline(always)]
+    pub fn where_ne(a: T, b: T, yes: Self, no: Self) -> Self {
+        V3(std::array::from_fn(|k| {
+            T::where_ne(a, b, yes.0[k], no.0[k])
+        }))
+    }
+}

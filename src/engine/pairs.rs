@@ -1,0 +1,649 @@
+//! The sphere-sphere pair pass: the contact force of every candidate pair, summed per sphere in
+//! an order that does not depend on the number of threads.
+//!
+//! Slots (in cell order, see [`super::neighbor::spatial_order`]) are cut into blocks of
+//! [`BLOCK`] consecutive slots. Block b owns the pairs whose first sphere `i` lies in b and
+//! works through them in pair order, adding each pair force to the sums of its own spheres. The
+//! force on a second sphere `j` in a later block (a *cross* pair) goes to a cross slot instead;
+//! the gather pass adds a sphere's cross slots, in pair order, after its own block's sum. The
+//! blocks are the same on any number of threads, and so are the sums, bit for bit.
+//!
+//! Within a block the touching pairs are collected first and then evaluated [`LANES`] at a time
+//! by [`kernel`], which mirrors [`super::forces::sphere_sphere`] and
+//! [`super::forces::contact_force`] operation for operation over lane arrays that the compiler
+//! maps to SIMD instructions (AVX2 where the CPU has it, chosen at run time; the same IEEE
+//! operations either way, so results do not depend on the CPU).
+
+#[cfg(target_arch = "x86_64")]
+use super::lanes::Avx;
+use super::lanes::{cbrt, Lanes, Portable, LANES, V3};
+use super::neighbor::Pair;
+use super::state::{add, dot, sub};
+use crate::contact::PairParams;
+use std::ops::Range;
+
+/// Slots per block. Fixed, so that the summation order is the same on any thread count.
+pub const BLOCK: usize = 256;
+
+/// Candidate pairs scanned before a kernel run.
+const HITS: usize = 256;
+
+/// Marks a touching pair whose second sphere is in the same block.
+const OWN: u32 = u32::MAX;
+
+/// The force and torque a cross pair exerts on its second sphere.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Cross {
+    /// Force on sphere `j` (N).
+    pub force: [f64; 3],
+    /// Torque on sphere `j` (N m).
+    pub torque: [f64; 3],
+}
+
+/// Where each block's pairs and cross slots are, and each sphere's cross slots; derived from
+/// the pair list at every rebuild.
+#[derive(Debug, Clone, Default)]
+pub struct Layout {
+    /// The pair-list rebuild count and sizes this layout was made for.
+    made_for: Option<(u64, usize, usize)>,
+    /// Block b's pairs are `pairs[pair_start[b]..pair_start[b + 1]]`.
+    pair_start: Vec<u32>,
+    /// Block b's cross slots are `cross_start[b]..cross_start[b + 1]`, in pair order.
+    cross_start: Vec<u32>,
+    /// Sphere s's cross slots are `entries[entry_start[s]..entry_start[s + 1]]`, in pair order.
+    pub entry_start: Vec<u32>,
+    /// See `entry_start`.
+    pub entries: Vec<u32>,
+}
+
+impl Layout {
+    /// Number of cross slots.
+    pub fn cross_count(&self) -> usize {
+        self.cross_start.last().copied().unwrap_or(0) as usize
+    }
+
+    /// Re-derives the layout for `pairs` (sorted by (i, j)) of `n` spheres unless it is
+    /// already the one for list rebuild `rebuilds`.
+    pub fn update(&mut self, pairs: &[Pair], n: usize, rebuilds: u64) {
+        let key = (rebuilds, pairs.len(), n);
+        if self.made_for == Some(key) {
+            return;
+        }
+        let blocks = n.div_ceil(BLOCK);
+        self.pair_start.clear();
+        self.cross_start.clear();
+        self.entry_start.clear();
+        self.entry_start.resize(n + 1, 0);
+        let mut next = 0usize;
+        let mut cross = 0u32;
+        for b in 0..blocks {
+            self.pair_start.push(next as u32);
+            self.cross_start.push(cross);
+            let hi = ((b + 1) * BLOCK) as u32;
+            while next < pairs.len() && pairs[next].i < hi {
+                if pairs[next].j >= hi {
+                    self.entry_start[pairs[next].j as usize + 1] += 1;
+                    cross += 1;
+                }
+                next += 1;
+            }
+        }
+        self.pair_start.push(next as u32);
+        self.cross_start.push(cross);
+        for s in 0..n {
+            self.entry_start[s + 1] += self.entry_start[s];
+        }
+        self.entries.clear();
+        self.entries.resize(cross as usize, 0);
+        let mut fill = self.entry_start.clone();
+        let mut slot = 0u32;
+        for p in pairs {
+            if p.j as usize / BLOCK != p.i as usize / BLOCK {
+                let f = &mut fill[p.j as usize];
+                self.entries[*f as usize] = slot;
+                *f += 1;
+                slot += 1;
+            }
+        }
+        self.made_for = Some(key);
+    }
+}
+
+/// Read-only inputs of the pair pass.
+pub struct PairPass<'a> {
+    /// Sphere centres (m).
+    pub position: &'a [[f64; 3]],
+    /// Predicted end-of-step velocities (m/s).
+    pub velocity: &'a [[f64; 3]],
+    /// Predicted end-of-step spins (rad/s).
+    pub spin: &'a [[f64; 3]],
+    /// Radii (m).
+    pub radius: &'a [f64],
+    /// Masses (kg).
+    pub mass: &'a [f64],
+    /// Gravity (m/s^2); m g starts each sphere's force sum.
+    pub gravity: [f64; 3],
+    /// Candidate pairs, sorted by (i, j).
+    pub pairs: &'a [Pair],
+    /// Block layout of `pairs`.
+    pub layout: &'a Layout,
+    /// Sphere-sphere contact constants.
+    pub params: &'a PairParams,
+    /// Time step (s).
+    pub dt: f64,
+}
+
+/// Per-sphere outputs of the pair pass, and the per-pair state it updates.
+pub struct PairSums<'a> {
+    /// Stored tangential spring of each pair (N); zeroed for pairs not touching.
+    pub shear: &'a mut [[f64; 3]],
+    /// Cross slots (see the module doc).
+    pub cross: &'a mut [Cross],
+    /// Per sphere: gravity plus the forces of its own block's pairs (N).
+    pub force: &'a mut [[f64; 3]],
+    /// Per sphere: the torques of its own block's pairs (N m).
+    pub torque: &'a mut [[f64; 3]],
+}
+
+impl PairPass<'_> {
+    /// Runs all blocks, on the current rayon pool when `parallel`.
+    pub fn run(&self, out: PairSums<'_>, parallel: bool) {
+        let blocks = self.position.len().div_ceil(BLOCK);
+        if blocks > 0 {
+            let simd = simd_available();
+            self.run_blocks(0..blocks, out, parallel, simd);
+        }
+    }
+
+    /// Splits the outputs at the middle block and recurses (rayon::join when `parallel`).
+    fn run_blocks(&self, blocks: Range<usize>, out: PairSums<'_>, parallel: bool, simd: bool) {
+        if blocks.len() == 1 {
+            let b = blocks.start;
+            if simd {
+                // SAFETY: `simd` is true only when the CPU reports AVX2.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    self.block_avx2(b, out)
+                }
+            } else {
+                self.block::<Portable>(b, out);
+            }
+            return;
+        }
+        let mid = blocks.start + blocks.len() / 2;
+        let l = self.layout;
+        let at = |v: &[u32]| (v[mid] - v[blocks.start]) as usize;
+        let (shear_a, shear_b) = out.shear.split_at_mut(at(&l.pair_start));
+        let (cross_a, cross_b) = out.cross.split_at_mut(at(&l.cross_start));
+        let spheres = ((mid - blocks.start) * BLOCK).min(out.force.len());
+        let (force_a, force_b) = out.force.split_at_mut(spheres);
+        let (torque_a, torque_b) = out.torque.split_at_mut(spheres);
+        let a = PairSums {
+            shear: shear_a,
+            cross: cross_a,
+            force: force_a,
+            torque: torque_a,
+        };
+        let b = PairSums {
+            shear: shear_b,
+            cross: cross_b,
+            force: force_b,
+            torque: torque_b,
+        };
+        if parallel {
+            rayon::join(
+                || self.run_blocks(blocks.start..mid, a, parallel, simd),
+                || self.run_blocks(mid..blocks.end, b, parallel, simd),
+            );
+        } else {
+            self.run_blocks(blocks.start..mid, a, parallel, simd);
+            self.run_blocks(mid..blocks.end, b, parallel, simd);
+        }
+    }
+
+    /// [`PairPass::block`] with AVX lanes, compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn block_avx2(&self, b: usize, out: PairSums<'_>) {
+        self.block::<Avx>(b, out)
+    }
+
+    /// The pairs of block `b`; `out` holds the block's pairs, cross slots and spheres.
+    #[inline(always)]
+    fn block<T: Lanes>(&self, b: usize, mut out: PairSums<'_>) {
+        let lo = b * BLOCK;
+        let hi = (lo + BLOCK) as u32;
+        let first_pair = self.layout.pair_start[b] as usize;
+        let pairs = &self.pairs[first_pair..first_pair + out.shear.len()];
+        for (k, f) in out.force.iter_mut().enumerate() {
+            *f = gravity_force(self.gravity, self.mass[lo + k]);
+        }
+        out.torque.fill([0.0; 3]);
+        // slots of cross pairs not touching stay zero
+        out.cross.fill(Cross::default());
+        let mut hits = [(0u32, OWN); HITS];
+        let mut cross = 0u32;
+        for first in (0..pairs.len()).step_by(HITS) {
+            let end = (first + HITS).min(pairs.len());
+            let count = scan(
+                &pairs[first..end],
+                first as u32,
+                self.position,
+                self.radius,
+                &mut out.shear[first..end],
+                hi,
+                &mut cross,
+                &mut hits,
+            );
+            self.flush::<T>(&hits[..count], lo, pairs, &mut out);
+        }
+    }
+
+    /// Evaluates the touching pairs `hits` (local pair index, cross slot or [`OWN`]) of the
+    /// block starting at slot `lo`, [`LANES`] at a time, and adds their forces in pair order.
+    #[inline(always)]
+    fn flush<T: Lanes>(
+        &self,
+        hits: &[(u32, u32)],
+        lo: usize,
+        pairs: &[Pair],
+        out: &mut PairSums<'_>,
+    ) {
+        for batch in hits.chunks(LANES) {
+            // spare lanes repeat the first contact; their results are dropped
+            let k: [usize; LANES] =
+                std::array::from_fn(|l| batch[if l < batch.len() { l } else { 0 }].0 as usize);
+            let i: [usize; LANES] = std::array::from_fn(|l| pairs[k[l]].i as usize);
+            let j: [usize; LANES] = std::array::from_fn(|l| pairs[k[l]].j as usize);
+            let at = |v: &[[f64; 3]], slots: &[usize; LANES]| {
+                V3::<T>::gather(std::array::from_fn(|l| v[slots[l]]))
+            };
+            let input = Batch {
+                position_i: at(self.position, &i),
+                position_j: at(self.position, &j),
+                velocity_i: at(self.velocity, &i),
+                velocity_j: at(self.velocity, &j),
+                spin_i: at(self.spin, &i),
+                spin_j: at(self.spin, &j),
+                radius_i: T::from_array(std::array::from_fn(|l| self.radius[i[l]])),
+                radius_j: T::from_array(std::array::from_fn(|l| self.radius[j[l]])),
+                shear: at(out.shear, &k),
+            };
+            let result = kernel(&input, self.params, self.dt);
+            let force = result.force.scatter();
+            let torque_i = result.torque_i.scatter();
+            let torque_j = result.torque_j.scatter();
+            let shear = result.shear.scatter();
+            for (l, &(k, cross)) in batch.iter().enumerate() {
+                let k = k as usize;
+                let (i, j) = (pairs[k].i as usize - lo, pairs[k].j as usize);
+                out.shear[k] = shear[l];
+                out.force[i] = add(out.force[i], force[l]);
+                out.torque[i] = add(out.torque[i], torque_i[l]);
+                if cross == OWN {
+                    let j = j - lo;
+                    out.force[j] = sub(out.force[j], force[l]);
+                    out.torque[j] = add(out.torque[j], torque_j[l]);
+                } else {
+                    out.cross[cross as usize] = Cross {
+                        force: force[l].map(|x| -x),
+                        torque: torque_j[l],
+                    };
+                }
+            }
+        }
+    }
+}
+
+/// Scans candidate pairs `pairs` (local indices from `first`): writes every candidate to
+/// `hits` and returns how many touch (those come first, in order); zeroes the spring of each
+/// pair not touching; counts cross pairs (second sphere at slot `hi` or above) in `cross`.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn scan(
+    pairs: &[Pair],
+    first: u32,
+    position: &[[f64; 3]],
+    radius: &[f64],
+    shear: &mut [[f64; 3]],
+    hi: u32,
+    cross: &mut u32,
+    hits: &mut [(u32, u32); HITS],
+) -> usize {
+    let mut count = 0;
+    let mut next_cross = *cross;
+    let shear = &mut shear[..pairs.len()];
+    for (k, pair) in pairs.iter().enumerate() {
+        let (i, j) = (pair.i as usize, pair.j as usize);
+        let d = sub(position[j], position[i]);
+        let reach = radius[i] + radius[j];
+        let touching = dot(d, d) < reach * reach;
+        let is_cross = pair.j >= hi;
+        hits[count & (HITS - 1)] = (first + k as u32, if is_cross { next_cross } else { OWN });
+        count += touching as usize;
+        next_cross += is_cross as u32;
+        // a contact that has opened forgets its spring
+        let keep = if touching { 1.0 } else { 0.0 };
+        let s = &mut shear[k];
+        *s = [s[0] * keep, s[1] * keep, s[2] * keep];
+    }
+    *cross = next_cross;
+    count
+}
+
+/// Gravity force m g of a sphere (N), with -0.0 components made +0.0 so that every sum starts
+/// from the same bits however the mass was computed.
+#[inline(always)]
+pub fn gravity_force(gravity: [f64; 3], mass: f64) -> [f64; 3] {
+    add(super::state::scale(gravity, mass), [0.0; 3])
+}
+
+/// True when the CPU can run the AVX2 build of the kernel.
+fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Inputs of [`LANES`] touching sphere pairs.
+#[derive(Debug, Clone, Copy)]
+pub struct Batch<T> {
+    /// Centres of the first spheres (m).
+    pub position_i: V3<T>,
+    /// Centres of the second spheres (m).
+    pub position_j: V3<T>,
+    /// Velocities of the first spheres (m/s).
+    pub velocity_i: V3<T>,
+    /// Velocities of the second spheres (m/s).
+    pub velocity_j: V3<T>,
+    /// Spins of the first spheres (rad/s).
+    pub spin_i: V3<T>,
+    /// Spins of the second spheres (rad/s).
+    pub spin_j: V3<T>,
+    /// Radii of the first spheres (m).
+    pub radius_i: T,
+    /// Radii of the second spheres (m).
+    pub radius_j: T,
+    /// Stored tangential springs (N, force on the first sphere).
+    pub shear: V3<T>,
+}
+
+/// Results of [`kernel`].
+#[derive(Debug, Clone, Copy)]
+pub struct BatchOut<T> {
+    /// Force on the first spheres (N); the second get minus this.
+    pub force: V3<T>,
+    /// Torques on the first spheres (N m).
+    pub torque_i: V3<T>,
+    /// Torques on the second spheres (N m).
+    pub torque_j: V3<T>,
+    /// Updated tangential springs (N).
+    pub shear: V3<T>,
+}
+
+/// [`super::forces::sphere_sphere`] followed by [`super::forces::contact_force`] for
+/// [`LANES`] touching pairs at once, the same operations in the same order (a test checks the
+/// results bit for bit); branches become per-lane selects.
+#[inline(always)]
+pub fn kernel<T: Lanes>(b: &Batch<T>, params: &PairParams, dt: f64) -> BatchOut<T> {
+    // kinematics (sphere_sphere)
+    let d = b.position_j - b.position_i;
+    let dist = d.dot(d).sqrt();
+    let reach = b.radius_i + b.radius_j;
+    let n = d.scale(T::splat(1.0) / dist);
+    let overlap = reach - dist;
+    let half = T::splat(0.5);
+    let arm_i = b.radius_i - half * overlap;
+    let arm_j = b.radius_j - half * overlap;
+    let spin = b.spin_i.scale(arm_i) + b.spin_j.scale(arm_j);
+    let relative_velocity = (b.velocity_i - b.velocity_j) + spin.cross(n);
+
+    // contact law (contact_force)
+    let zero = T::splat(0.0);
+    let approach = relative_velocity.dot(n);
+    let normal_force =
+        T::splat(params.normal_stiffness) * overlap + T::splat(params.normal_damping) * approach;
+    let normal_clipped = normal_force.max(zero);
+    let v_t = relative_velocity - n.scale(approach);
+    let shear = b.shear;
+    let old = shear.dot(shear);
+    let mut s = shear - n.scale(shear.dot(n));
+    let new = s.dot(s);
+    // rotated where new > 0 and new != old
+    let rotated = V3::where_ne(new, old, s.scale((old / new).sqrt()), s);
+    s = V3::where_gt(new, zero, rotated, s);
+    let k_t = if params.mindlin_coefficient > 0.0 {
+        T::splat(params.mindlin_coefficient) * cbrt(normal_clipped.max(zero))
+    } else {
+        T::splat(params.fixed_tangential_stiffness)
+    };
+    s = s - v_t.scale(k_t * T::splat(dt));
+    let dashpot = v_t.scale(T::splat(-params.tangential_damping));
+    let mut tangential = s + dashpot;
+    let limit = T::splat(params.friction) * normal_clipped;
+    let t2 = tangential.dot(tangential);
+    let capped = V3::where_gt(t2, zero, tangential.scale(limit / t2.sqrt()), V3::zero());
+    let limit2 = limit * limit;
+    s = V3::where_gt(t2, limit2, capped - dashpot, s);
+    tangential = V3::where_gt(t2, limit2, capped, tangential);
+
+    let nxt = n.cross(tangential);
+    BatchOut {
+        force: n.scale(-normal_force) + tangential,
+        torque_i: nxt.scale(arm_i),
+        torque_j: nxt.scale(arm_j),
+        shear: s,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::contact::{ContactModel, ContactTable, PairInput, PairKind, TangentialStiffness};
+    use crate::engine::forces::{contact_force, sphere_sphere};
+    use crate::engine::neighbor::{Grid, NeighborList};
+    use crate::engine::state::{scale, Particles};
+    use crate::flume::Scene;
+    use crate::rng::SplitMix64 as Rng;
+
+    fn params(mindlin: bool) -> PairParams {
+        let mut model = ContactModel::default();
+        if !mindlin {
+            model.tangential = TangentialStiffness::Ratio { ratio: 2.0 / 7.0 };
+        }
+        let input = PairInput {
+            restitution: 0.9,
+            friction: 0.3,
+        };
+        let glass = Scene::default().materials.sphere;
+        let table = ContactTable::derive(&model, &glass, &glass, &glass, 0.008, [input; 3]);
+        *table.get(PairKind::SphereSphere)
+    }
+
+    /// Random touching pairs: overlaps up to 2 % of the diameter, speeds up to 1 m/s, spins up
+    /// to 100 rad/s, springs from zero to beyond the Coulomb cap.
+    fn random_contact(rng: &mut Rng) -> ([[f64; 3]; 7], [f64; 2]) {
+        let mut v = |s: f64| [0, 1, 2].map(|_| s * (2.0 * rng.uniform() - 1.0));
+        let r = [0.008, 0.0075];
+        let dir = v(1.0);
+        let len = dot(dir, dir).sqrt().max(1e-3);
+        let dist = (r[0] + r[1]) * (1.0 - 0.02 * 0.5 * (1.0 + dir[0]));
+        let pj = scale(dir, dist / len);
+        (
+            [[0.0; 3], pj, v(1.0), v(1.0), v(100.0), v(100.0), v(5.0)],
+            r,
+        )
+    }
+
+    fn check_kernel<T: Lanes>(mindlin: bool) {
+        let p = params(mindlin);
+        let dt = 2e-6;
+        let mut rng = Rng::new(7);
+        for _ in 0..500 {
+            let cases: Vec<_> = (0..LANES).map(|_| random_contact(&mut rng)).collect();
+            let lane = |q: usize| V3::<T>::gather(std::array::from_fn(|l| cases[l].0[q]));
+            let batch = Batch {
+                position_i: lane(0),
+                position_j: lane(1),
+                velocity_i: lane(2),
+                velocity_j: lane(3),
+                spin_i: lane(4),
+                spin_j: lane(5),
+                radius_i: T::from_array(std::array::from_fn(|l| cases[l].1[0])),
+                radius_j: T::from_array(std::array::from_fn(|l| cases[l].1[1])),
+                shear: lane(6),
+            };
+            let out = kernel(&batch, &p, dt);
+            let (force, shear) = (out.force.scatter(), out.shear.scatter());
+            let (ti, tj) = (out.torque_i.scatter(), out.torque_j.scatter());
+            for (l, (x, r)) in cases.iter().enumerate() {
+                let c = sphere_sphere(x[0], x[1], r[0], r[1], x[2], x[3], x[4], x[5]).unwrap();
+                let mut s = x[6];
+                let f = contact_force(&c, &p, &mut s, dt);
+                let bits = |v: [f64; 3]| v.map(f64::to_bits);
+                assert_eq!(bits(force[l]), bits(f.force), "force, lane {l}");
+                assert_eq!(bits(shear[l]), bits(s), "spring, lane {l}");
+                assert_eq!(bits(ti[l]), bits(f.torque_first), "torque i, lane {l}");
+                assert_eq!(bits(tj[l]), bits(f.torque_second), "torque j, lane {l}");
+            }
+        }
+    }
+
+    #[test]
+    fn portable_kernel_matches_the_scalar_contact_law_bit_for_bit() {
+        check_kernel::<Portable>(true);
+        check_kernel::<Portable>(false);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn check_avx() {
+        check_kernel::<Avx>(true);
+        check_kernel::<Avx>(false);
+    }
+
+    #[test]
+    fn avx_kernel_matches_the_scalar_contact_law_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            unsafe { check_avx() };
+        }
+    }
+
+    #[test]
+    fn block_sums_equal_a_plain_pair_loop_across_blocks() {
+        // 700 spheres in a loose cubic lattice with jitter: three blocks, many cross pairs
+        let mut rng = Rng::new(3);
+        let mut particles = Particles::default();
+        let spacing = 0.0158;
+        for k in 0..700u32 {
+            let (a, b, c) = (k % 9, (k / 9) % 9, k / 81);
+            let jitter = |rng: &mut Rng| 0.0004 * (2.0 * rng.uniform() - 1.0);
+            let x = [a, b, c].map(|q| q as f64 * spacing);
+            let x = [
+                x[0] + jitter(&mut rng),
+                x[1] + jitter(&mut rng),
+                x[2] + jitter(&mut rng),
+            ];
+            particles.push(k, x, 0.008, 2500.0);
+            let last = particles.len() - 1;
+            particles.velocity[last] = [0, 1, 2].map(|_| 2.0 * rng.uniform() - 1.0);
+            particles.spin[last] = [0, 1, 2].map(|_| 50.0 * (2.0 * rng.uniform() - 1.0));
+        }
+        let mut nl = NeighborList::new(0.0016);
+        nl.rebuild(&particles, &particles.id.clone(), &mut Grid::default());
+        for s in nl.shear.iter_mut() {
+            *s = [0, 1, 2].map(|_| 0.01 * (2.0 * rng.uniform() - 1.0));
+        }
+        let n = particles.len();
+        let mut layout = Layout::default();
+        layout.update(&nl.pairs, n, nl.rebuilds);
+        assert!(
+            layout.cross_count() > 100,
+            "{} cross pairs",
+            layout.cross_count()
+        );
+        let p = params(true);
+        let mass: Vec<f64> = (0..n).map(|k| particles.mass(k)).collect();
+        let gravity = [0.0, -9.81, 0.0];
+        let pass = PairPass {
+            position: &particles.position,
+            velocity: &particles.velocity,
+            spin: &particles.spin,
+            radius: &particles.radius,
+            mass: &mass,
+            gravity,
+            pairs: &nl.pairs,
+            layout: &layout,
+            params: &p,
+            dt: 2e-6,
+        };
+        // reference: every pair in order, straight into per-sphere totals
+        let mut want_f: Vec<[f64; 3]> = mass.iter().map(|&m| gravity_force(gravity, m)).collect();
+        let mut want_t = vec![[0.0; 3]; n];
+        let mut want_shear = nl.shear.clone();
+        let pr = &particles;
+        for (k, pair) in nl.pairs.iter().enumerate() {
+            let (i, j) = (pair.i as usize, pair.j as usize);
+            let c = sphere_sphere(
+                pr.position[i],
+                pr.position[j],
+                pr.radius[i],
+                pr.radius[j],
+                pr.velocity[i],
+                pr.velocity[j],
+                pr.spin[i],
+                pr.spin[j],
+            );
+            match c {
+                Some(c) => {
+                    let f = contact_force(&c, &p, &mut want_shear[k], 2e-6);
+                    want_f[i] = add(want_f[i], f.force);
+                    want_f[j] = sub(want_f[j], f.force);
+                    want_t[i] = add(want_t[i], f.torque_first);
+                    want_t[j] = add(want_t[j], f.torque_second);
+                }
+                None => want_shear[k] = [0.0; 3],
+            }
+        }
+        for parallel in [false, true] {
+            let mut shear = nl.shear.clone();
+            let mut cross = vec![Cross::default(); layout.cross_count()];
+            let mut force = vec![[0.0; 3]; n];
+            let mut torque = vec![[0.0; 3]; n];
+            let out = PairSums {
+                shear: &mut shear,
+                cross: &mut cross,
+                force: &mut force,
+                torque: &mut torque,
+            };
+            pass.run(out, parallel);
+            for s in 0..n {
+                let range = layout.entry_start[s] as usize..layout.entry_start[s + 1] as usize;
+                for &c in &layout.entries[range] {
+                    force[s] = add(force[s], cross[c as usize].force);
+                    torque[s] = add(torque[s], cross[c as usize].torque);
+                }
+                // the same terms in another order: equal to round-off
+                for a in 0..3 {
+                    let scale_f = 1e-12 * (1.0 + want_f[s][a].abs());
+                    assert!((force[s][a] - want_f[s][a]).abs() < scale_f, "force {s}");
+                    let scale_t = 1e-12 * (1e-3 + want_t[s][a].abs());
+                    assert!((torque[s][a] - want_t[s][a]).abs() < scale_t, "torque {s}");
+                }
+            }
+            for (k, (a, b)) in shear.iter().zip(&want_shear).enumerate() {
+                assert_eq!(a.map(|x| x == 0.0), b.map(|x| x == 0.0), "pair {k}");
+                for q in 0..3 {
+                    assert!((a[q] - b[q]).abs() <= 1e-15 * b[q].abs(), "pair {k}");
+                }
+            }
+        }
+    }
+}
