@@ -46,6 +46,11 @@ fn main() {
                 sim.step().unwrap();
             }
             let wall = start.elapsed().as_secs_f64();
+            let t = sim.timings;
+            println!(
+                "  {threads} thread(s), seconds per pass: drift {:.2}, rebuild {:.2}, pairs {:.2}, gather {:.2}; {} rebuilds",
+                t.drift, t.rebuild, t.pairs, t.gather, sim.neighbors.rebuilds
+            );
             (
                 particle_steps as f64 / wall,
                 wall / sim.time,

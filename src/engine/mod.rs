@@ -26,14 +26,10 @@ use crate::contact::{ContactTable, PairKind};
 use crate::error::{Error, Result};
 use forces::{contact_force, sphere_wall};
 use neighbor::{Grid, NeighborList};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 pub use state::Particles;
 use state::{add, dot, scale, sub};
 pub use walls::Wall;
-
-/// Items per parallel work unit (pairs or spheres).
-const CHUNK: usize = 512;
 
 /// Settings of the integrator and the safety checks.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -63,6 +59,20 @@ impl Default for EngineSettings {
             check_every: 200,
         }
     }
+}
+
+/// Wall-clock seconds spent in each pass of the step loop since the simulation was made (or
+/// restored), for profiling; not part of the state.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PassTimes {
+    /// Half kick and drift (s).
+    pub drift: f64,
+    /// Neighbour-list rebuilds, removal and spatial sort (s).
+    pub rebuild: f64,
+    /// Sphere-sphere pair pass (s).
+    pub pairs: f64,
+    /// Cross slots, walls and second half kick (s).
+    pub gather: f64,
 }
 
 /// A running simulation: spheres, walls, contact constants and the contact history.
@@ -101,6 +111,9 @@ pub struct Simulation {
     cross: Vec<pairs::Cross>,
     #[serde(skip)]
     planes: Vec<Plane>,
+    /// Slot boundaries of the parts each thread works on (see [`broadcast_parts`]).
+    #[serde(skip)]
+    slot_cuts: Vec<usize>,
     /// Per-sphere sums of gravity and the own-block pair forces, and of the pair torques.
     #[serde(skip)]
     sum_force: Vec<[f64; 3]>,
@@ -118,6 +131,9 @@ pub struct Simulation {
     /// Set by the kick/drift pass when the list must be rebuilt.
     #[serde(skip)]
     rebuild_due: bool,
+    /// Time spent per pass.
+    #[serde(skip)]
+    pub timings: PassTimes,
 }
 
 impl Simulation {
@@ -155,6 +171,7 @@ impl Simulation {
             grid: Grid::default(),
             layout: pairs::Layout::default(),
             cross: Vec::new(),
+            slot_cuts: Vec::new(),
             planes: Vec::new(),
             sum_force: Vec::new(),
             sum_torque: Vec::new(),
@@ -162,6 +179,7 @@ impl Simulation {
             near_for: None,
             mass: Vec::new(),
             rebuild_due: false,
+            timings: PassTimes::default(),
         })
     }
 
@@ -197,6 +215,7 @@ impl Simulation {
 
     /// Advances one time step.
     pub fn step(&mut self) -> Result<()> {
+
         let dt = self.settings.time_step;
         // the first step builds the list and the initial forces; a simulation restored from a
         // checkpoint has both and continues bit-identically
@@ -213,12 +232,16 @@ impl Simulation {
             self.mass
                 .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
         }
+        let clock = std::time::Instant::now();
         self.kick_drift(dt);
+        self.timings.drift += clock.elapsed().as_secs_f64();
         for w in &mut self.walls {
             w.advance(dt);
         }
         if self.rebuild_due {
+            let clock = std::time::Instant::now();
             self.rebuild();
+            self.timings.rebuild += clock.elapsed().as_secs_f64();
         }
         self.compute_forces(true);
         self.time += dt;
@@ -348,10 +371,15 @@ impl Simulation {
             self.refresh_near_walls();
         }
         let dt = self.settings.time_step;
-        let parallel = rayon::current_num_threads() > 1;
+        let threads = rayon::current_num_threads();
+        let parallel = threads > 1;
         let nl = &mut self.neighbors;
         let n = self.particles.len();
         self.layout.update(&nl.pairs, n, nl.rebuilds);
+        let block_cuts = self.layout.cuts(threads);
+        self.slot_cuts.clear();
+        self.slot_cuts
+            .extend(block_cuts.iter().map(|&b| (b * pairs::BLOCK).min(n)));
         self.cross
             .resize(self.layout.cross_count(), pairs::Cross::default());
         self.sum_force.resize(n, [0.0; 3]);
@@ -369,6 +397,7 @@ impl Simulation {
             params: self.contact.get(PairKind::SphereSphere),
             dt,
         };
+        let clock = std::time::Instant::now();
         pass.run(
             pairs::PairSums {
                 shear: &mut nl.shear,
@@ -376,8 +405,11 @@ impl Simulation {
                 force: &mut self.sum_force,
                 torque: &mut self.sum_torque,
             },
-            parallel,
+            &block_cuts,
         );
+        self.timings.pairs += clock.elapsed().as_secs_f64();
+        let clock = std::time::Instant::now();
+
 
         let n_walls = self.walls.len().max(1);
         let Particles {
@@ -408,6 +440,7 @@ impl Simulation {
             cross: &self.cross,
             cross_start: &self.layout.entry_start,
             cross_entries: &self.layout.entries,
+            gather_cost: &self.layout.gather_cost,
             contact: &self.contact,
             position,
             radius,
@@ -420,17 +453,23 @@ impl Simulation {
         if !parallel {
             ctx.chunk(0, force, torque, velocity, spin, &mut self.wall_shear);
         } else {
-            force
-                .par_chunks_mut(CHUNK)
-                .zip(torque.par_chunks_mut(CHUNK))
-                .zip(velocity.par_chunks_mut(CHUNK))
-                .zip(spin.par_chunks_mut(CHUNK))
-                .zip(self.wall_shear.par_chunks_mut(CHUNK * n_walls))
-                .enumerate()
-                .for_each(|(c, ((((force, torque), velocity), spin), wall_shear))| {
-                    ctx.chunk(c * CHUNK, force, torque, velocity, spin, wall_shear);
-                });
+            let cuts = &self.slot_cuts;
+            let parts: Vec<_> = split_at_cuts(force, cuts, 1)
+                .into_iter()
+                .zip(split_at_cuts(torque, cuts, 1))
+                .zip(split_at_cuts(velocity, cuts, 1))
+                .zip(split_at_cuts(spin, cuts, 1))
+                .zip(split_at_cuts(&mut self.wall_shear, cuts, n_walls))
+                .zip(cuts.iter())
+                .collect();
+            broadcast_parts(
+                parts,
+                |(((((force, torque), velocity), spin), wall_shear), &first)| {
+                    ctx.chunk(first, force, torque, velocity, spin, wall_shear);
+                },
+            );
         }
+        self.timings.gather += clock.elapsed().as_secs_f64();
     }
 
     /// First half of velocity Verlet, x += dt (v + dt/2 F/m), leaving in `velocity` (and `spin`)
@@ -464,16 +503,29 @@ impl Simulation {
             limit: 0.25 * self.neighbors.skin * self.neighbors.skin,
             keep: self.settings.keep_region,
         };
-        let due = if rayon::current_num_threads() == 1 {
+        let threads = rayon::current_num_threads();
+        let due = if threads == 1 {
             ctx.chunk(0, &mut p.position, &mut p.velocity, &mut p.spin)
         } else {
-            p.position
-                .par_chunks_mut(CHUNK)
-                .zip(p.velocity.par_chunks_mut(CHUNK))
-                .zip(p.spin.par_chunks_mut(CHUNK))
-                .enumerate()
-                .map(|(c, ((x, v), w))| ctx.chunk(c * CHUNK, x, v, w))
-                .reduce(|| false, |a, b| a | b)
+            // the slot ranges of the last force pass, so each thread keeps its spheres
+            let n = p.len();
+            let mut cuts = self.slot_cuts.clone();
+            if cuts.len() != threads + 1 || cuts.last() != Some(&n) {
+                cuts = (0..=threads).map(|t| t * n / threads).collect();
+            }
+            let due = std::sync::atomic::AtomicBool::new(false);
+            let parts: Vec<_> = split_at_cuts(&mut p.position, &cuts, 1)
+                .into_iter()
+                .zip(split_at_cuts(&mut p.velocity, &cuts, 1))
+                .zip(split_at_cuts(&mut p.spin, &cuts, 1))
+                .zip(cuts.iter())
+                .collect();
+            broadcast_parts(parts, |(((x, v), w), &first)| {
+                if ctx.chunk(first, x, v, w) {
+                    due.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            });
+            due.into_inner()
         };
         self.rebuild_due |= due;
     }
@@ -649,6 +701,37 @@ fn on_pool<R: Send>(work: impl FnOnce() -> R + Send) -> R {
     }
 }
 
+/// Runs `work` on each of `parts` on the threads of the current rayon pool, part t on thread t
+/// (at most one part per thread), so that in every pass of a step each thread works on the same
+/// spheres, whose data then stay in that core's cache.
+pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
+    let parts: Vec<std::sync::Mutex<Option<A>>> = parts
+        .into_iter()
+        .map(|a| std::sync::Mutex::new(Some(a)))
+        .collect();
+    rayon::broadcast(|ctx| {
+        let part = parts
+            .get(ctx.index())
+            .and_then(|m| m.lock().ok().and_then(|mut a| a.take()));
+        if let Some(a) = part {
+            work(a);
+        }
+    });
+}
+
+/// Splits `v` into consecutive pieces at the slot boundaries `cuts` (first 0, last v.len()
+/// or beyond, scaled by `per_slot` items per slot).
+fn split_at_cuts<'a, T>(mut v: &'a mut [T], cuts: &[usize], per_slot: usize) -> Vec<&'a mut [T]> {
+    let mut parts = Vec::with_capacity(cuts.len());
+    for w in cuts.windows(2) {
+        let len = ((w[1] - w[0]) * per_slot).min(v.len());
+        let (part, rest) = v.split_at_mut(len);
+        parts.push(part);
+        v = rest;
+    }
+    parts
+}
+
 /// Contact of a sphere with an active wall, approached from the wall's front side.
 #[inline(always)]
 fn wall_contact(
@@ -772,6 +855,8 @@ struct Gather<'a> {
     cross: &'a [pairs::Cross],
     cross_start: &'a [u32],
     cross_entries: &'a [u32],
+    /// Per block, the work of the last gather, for balancing threads.
+    gather_cost: &'a [std::sync::atomic::AtomicU32],
     contact: &'a ContactTable,
     position: &'a [[f64; 3]],
     radius: &'a [f64],
@@ -782,11 +867,262 @@ struct Gather<'a> {
     n_walls: usize,
 }
 
+/// Sphere-wall contacts collected before a kernel run.
+const WALL_HITS: usize = 128;
+
+/// A touching sphere-wall pair of the gather pass: sphere (index in the chunk), wall, and the
+/// wall's point nearest the centre (m).
+#[derive(Debug, Clone, Copy, Default)]
+struct WallHit {
+    sphere: u32,
+    wall: u32,
+    point: [f64; 3],
+}
+
+/// Force, torque (on the sphere) and updated spring of a [`WallHit`].
+#[derive(Debug, Clone, Copy, Default)]
+struct WallOut {
+    force: [f64; 3],
+    torque: [f64; 3],
+    shear: [f64; 3],
+}
+
 impl Gather<'_> {
-    /// Own-block sums plus cross slots in pair order, wall contacts, and the second half kick
-    /// of the spheres from slot `first` on.
-    #[inline(always)]
+    /// [`Gather::chunk_lanes`] with AVX lanes where the CPU has AVX2, else portable lanes;
+    /// the scalar path when there are more than 64 walls.
     fn chunk(
+        &self,
+        first: usize,
+        force: &mut [[f64; 3]],
+        torque: &mut [[f64; 3]],
+        velocity: &mut [[f64; 3]],
+        spin: &mut [[f64; 3]],
+        wall_shear: &mut [[f64; 3]],
+    ) {
+        if self.planes.len() > 64 {
+            self.chunk_scalar(first, force, torque, velocity, spin, wall_shear);
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            unsafe { self.chunk_avx2(first, force, torque, velocity, spin, wall_shear) };
+            return;
+        }
+        self.chunk_lanes::<lanes::Portable>(first, force, torque, velocity, spin, wall_shear);
+    }
+
+    /// [`Gather::chunk_lanes`] with AVX lanes, compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn chunk_avx2(
+        &self,
+        first: usize,
+        force: &mut [[f64; 3]],
+        torque: &mut [[f64; 3]],
+        velocity: &mut [[f64; 3]],
+        spin: &mut [[f64; 3]],
+        wall_shear: &mut [[f64; 3]],
+    ) {
+        self.chunk_lanes::<lanes::Avx>(first, force, torque, velocity, spin, wall_shear)
+    }
+
+    /// Own-block sums plus cross slots in pair order, wall contacts in wall order (evaluated
+    /// in batches by [`pairs::kernel`], with the wall as a second body of radius 0 and no
+    /// spin: the same operations as [`forces::sphere_wall`]), and the second half kick of the
+    /// spheres from slot `first` on.
+    #[inline(always)]
+    fn chunk_lanes<T: lanes::Lanes>(
+        &self,
+        first: usize,
+        force: &mut [[f64; 3]],
+        torque: &mut [[f64; 3]],
+        velocity: &mut [[f64; 3]],
+        spin: &mut [[f64; 3]],
+        wall_shear: &mut [[f64; 3]],
+    ) {
+        let n_walls = self.n_walls;
+        let n = force.len();
+        let mut hits = [WallHit::default(); WALL_HITS];
+        let mut out = [WallOut::default(); WALL_HITS];
+        let mut start = 0;
+        let mut work = 0u32;
+        while start < n {
+            // collect the wall contacts of spheres start..end
+            let mut count = 0;
+            let mut end = start;
+            while end < n {
+                let slot = first + end;
+                let mut near = self.near_walls[slot];
+                if count + near.count_ones() as usize > WALL_HITS {
+                    break;
+                }
+                let (pos, r) = (self.position[slot], self.radius[slot]);
+                while near != 0 {
+                    let w = near.trailing_zeros() as usize;
+                    near &= near - 1;
+                    let plane = &self.planes[w];
+                    let shear = &mut wall_shear[end * n_walls + w];
+                    let height = dot(sub(pos, plane.origin), plane.normal);
+                    // inactive walls have an infinite offset and never touch
+                    if height < r && height > plane.floor {
+                        let point = self.walls[plane.wall].closest_point(pos);
+                        let d = sub(point, pos);
+                        let d2 = dot(d, d);
+                        if d2 < r * r && d2 != 0.0 {
+                            hits[count] = WallHit {
+                                sphere: end as u32,
+                                wall: w as u32,
+                                point,
+                            };
+                            count += 1;
+                            continue;
+                        }
+                    }
+                    if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
+                        *shear = [0.0; 3];
+                    }
+                }
+                end += 1;
+            }
+            self.wall_batches::<T>(&hits[..count], first, velocity, spin, wall_shear, &mut out);
+            // sums, in wall order per sphere, and the kick
+            let mut h = 0;
+            for k in start..end {
+                let slot = first + k;
+                if slot % pairs::BLOCK == 0 {
+                    self.record_gather_cost(slot, work);
+                    work = 0;
+                }
+                let slot = first + k;
+                let (mut f, mut t) = (self.sum_force[slot], self.sum_torque[slot]);
+                let range = self.cross_start[slot] as usize..self.cross_start[slot + 1] as usize;
+                for &c in &self.cross_entries[range] {
+                    let cross = &self.cross[c as usize];
+                    f = add(f, cross.force);
+                    t = add(t, cross.torque);
+                }
+                work += 1;
+                while h < count && hits[h].sphere as usize == k {
+                    f = add(f, out[h].force);
+                    t = add(t, out[h].torque);
+                    wall_shear[k * n_walls + hits[h].wall as usize] = out[h].shear;
+                    h += 1;
+                    work += 4;
+                }
+                self.kick(slot, k, f, t, force, torque, velocity, spin);
+            }
+            start = end;
+        }
+        if n > 0 {
+            self.record_gather_cost(first + n, work);
+        }
+    }
+
+    /// Stores `work`, the gather work of the block before slot `slot` (that block's spheres
+    /// in this chunk), unless `slot` starts the chunk.
+    #[inline(always)]
+    fn record_gather_cost(&self, slot: usize, work: u32) {
+        if work > 0 {
+            if let Some(c) = self.gather_cost.get((slot - 1) / pairs::BLOCK) {
+                c.store(work, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Evaluates the wall contacts `hits`, [`lanes::LANES`] of one wall kind at a time, into
+    /// `out` (same order as `hits`).
+    #[inline(always)]
+    fn wall_batches<T: lanes::Lanes>(
+        &self,
+        hits: &[WallHit],
+        first: usize,
+        velocity: &[[f64; 3]],
+        spin: &[[f64; 3]],
+        wall_shear: &[[f64; 3]],
+        out: &mut [WallOut; WALL_HITS],
+    ) {
+        use lanes::{LANES, V3};
+        for kind in [PairKind::SphereBase, PairKind::SphereWall, PairKind::SphereSphere] {
+            let mut of_kind = [0usize; WALL_HITS];
+            let mut m = 0;
+            for (h, hit) in hits.iter().enumerate() {
+                of_kind[m] = h;
+                m += (self.walls[self.planes[hit.wall as usize].wall].kind == kind) as usize;
+            }
+            let params = self.contact.get(kind);
+            for batch in of_kind[..m].chunks(LANES) {
+                // spare lanes repeat the first contact; their results are dropped
+                let h: [usize; LANES] =
+                    std::array::from_fn(|l| batch[if l < batch.len() { l } else { 0 }]);
+                let hit = |l: usize| &hits[h[l]];
+                let sphere = |l: usize| hit(l).sphere as usize;
+                let wall = |l: usize| &self.walls[self.planes[hit(l).wall as usize].wall];
+                let n_walls = self.n_walls;
+                let input = pairs::Batch {
+                    position_i: V3::gather(std::array::from_fn(|l| {
+                        self.position[first + sphere(l)]
+                    })),
+                    position_j: V3::gather(std::array::from_fn(|l| hit(l).point)),
+                    velocity_i: V3::gather(std::array::from_fn(|l| velocity[sphere(l)])),
+                    velocity_j: V3::gather(std::array::from_fn(|l| wall(l).velocity)),
+                    spin_i: V3::gather(std::array::from_fn(|l| spin[sphere(l)])),
+                    spin_j: V3::zero(),
+                    radius_i: T::from_array(std::array::from_fn(|l| {
+                        self.radius[first + sphere(l)]
+                    })),
+                    radius_j: T::splat(0.0),
+                    shear: V3::gather(std::array::from_fn(|l| {
+                        wall_shear[sphere(l) * n_walls + hit(l).wall as usize]
+                    })),
+                };
+                let result = pairs::kernel(&input, params, self.dt);
+                let (force, torque, shear) = (
+                    result.force.scatter(),
+                    result.torque_i.scatter(),
+                    result.shear.scatter(),
+                );
+                for (l, &h) in batch.iter().enumerate() {
+                    out[h] = WallOut {
+                        force: force[l],
+                        torque: torque[l],
+                        shear: shear[l],
+                    };
+                }
+            }
+        }
+    }
+
+    /// Second half kick of sphere `slot` (index `k` in the chunk) with its new force `f` (N)
+    /// and torque `t` (N m).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn kick(
+        &self,
+        slot: usize,
+        k: usize,
+        f: [f64; 3],
+        t: [f64; 3],
+        force: &mut [[f64; 3]],
+        torque: &mut [[f64; 3]],
+        velocity: &mut [[f64; 3]],
+        spin: &mut [[f64; 3]],
+    ) {
+        // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
+        velocity[k] = add(
+            velocity[k],
+            scale(sub(f, force[k]), self.half * self.inv_mass[slot]),
+        );
+        spin[k] = add(
+            spin[k],
+            scale(sub(t, torque[k]), self.half * self.inv_inertia[slot]),
+        );
+        force[k] = f;
+        torque[k] = t;
+    }
+
+    /// Scalar form of [`Gather::chunk_lanes`], for scenes with more than 64 walls.
+    fn chunk_scalar(
         &self,
         first: usize,
         force: &mut [[f64; 3]],

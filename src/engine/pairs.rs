@@ -21,6 +21,7 @@ use super::neighbor::Pair;
 use super::state::{add, dot, sub};
 use crate::contact::PairParams;
 use std::ops::Range;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 /// Slots per block. Fixed, so that the summation order is the same on any thread count.
 pub const BLOCK: usize = 256;
@@ -42,7 +43,7 @@ pub struct Cross {
 
 /// Where each block's pairs and cross slots are, and each sphere's cross slots; derived from
 /// the pair list at every rebuild.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Default)]
 pub struct Layout {
     /// The pair-list rebuild count and sizes this layout was made for.
     made_for: Option<(u64, usize, usize)>,
@@ -54,12 +55,80 @@ pub struct Layout {
     pub entry_start: Vec<u32>,
     /// See `entry_start`.
     pub entries: Vec<u32>,
+    /// Work of each block in the last pair pass (candidates + 4 x touching pairs), for
+    /// [`Layout::cuts`].
+    cost: Vec<AtomicU32>,
+    /// Work of each block's spheres in the last gather pass (spheres + 4 x wall contacts).
+    pub gather_cost: Vec<AtomicU32>,
+}
+
+/// Block boundaries cutting blocks of work `cost` into `parts` runs of about equal work.
+fn balanced_cuts(cost: &[f64], parts: usize) -> Vec<usize> {
+    let blocks = cost.len();
+    let total: f64 = cost.iter().sum();
+    let mut cuts = vec![0];
+    let mut sum = 0.0;
+    for (b, c) in cost.iter().enumerate() {
+        let t = cuts.len();
+        if t < parts && sum + 0.5 * c > total * t as f64 / parts as f64 {
+            cuts.push(b);
+        }
+        sum += c;
+    }
+    while cuts.len() < parts {
+        cuts.push(blocks);
+    }
+    cuts.push(blocks);
+    cuts
+}
+
+/// A copy of atomic counters.
+fn copy(v: &[AtomicU32]) -> Vec<AtomicU32> {
+    v.iter()
+        .map(|c| AtomicU32::new(c.load(Ordering::Relaxed)))
+        .collect()
+}
+
+impl Clone for Layout {
+    fn clone(&self) -> Self {
+        Layout {
+            made_for: self.made_for,
+            pair_start: self.pair_start.clone(),
+            cross_start: self.cross_start.clone(),
+            entry_start: self.entry_start.clone(),
+            entries: self.entries.clone(),
+            cost: copy(&self.cost),
+            gather_cost: copy(&self.gather_cost),
+        }
+    }
 }
 
 impl Layout {
     /// Number of cross slots.
     pub fn cross_count(&self) -> usize {
         self.cross_start.last().copied().unwrap_or(0) as usize
+    }
+
+    /// Number of blocks.
+    pub fn blocks(&self) -> usize {
+        self.pair_start.len().saturating_sub(1)
+    }
+
+    /// Block boundaries cutting the blocks into `parts` runs of about equal work in the last
+    /// pass (`parts + 1` entries from 0 to [`Layout::blocks`]). Only who computes what depends
+    /// on this, never a result.
+    ///
+    /// The work counted is that of the pair pass plus that of the gather pass, and all passes
+    /// of a step use the same cuts: each thread then finds the data of its spheres in its own
+    /// core's cache, which matters more than a perfect balance of any one pass.
+    pub fn cuts(&self, parts: usize) -> Vec<usize> {
+        let cost: Vec<f64> = self
+            .cost
+            .iter()
+            .zip(&self.gather_cost)
+            .map(|(a, b)| (a.load(Ordering::Relaxed) + b.load(Ordering::Relaxed)).max(1) as f64)
+            .collect();
+        balanced_cuts(&cost, parts)
     }
 
     /// Re-derives the layout for `pairs` (sorted by (i, j)) of `n` spheres unless it is
@@ -90,6 +159,12 @@ impl Layout {
         }
         self.pair_start.push(next as u32);
         self.cross_start.push(cross);
+        self.cost = (0..blocks)
+            .map(|b| AtomicU32::new(self.pair_start[b + 1] - self.pair_start[b]))
+            .collect();
+        if self.gather_cost.len() != blocks {
+            self.gather_cost = (0..blocks).map(|_| AtomicU32::new(BLOCK as u32)).collect();
+        }
         for s in 0..n {
             self.entry_start[s + 1] += self.entry_start[s];
         }
@@ -145,14 +220,61 @@ pub struct PairSums<'a> {
     pub torque: &'a mut [[f64; 3]],
 }
 
-impl PairPass<'_> {
-    /// Runs all blocks, on the current rayon pool when `parallel`.
-    pub fn run(&self, out: PairSums<'_>, parallel: bool) {
-        let blocks = self.position.len().div_ceil(BLOCK);
-        if blocks > 0 {
-            let simd = simd_available();
-            self.run_blocks(0..blocks, out, parallel, simd);
+impl<'a> PairSums<'a> {
+    /// Splits the outputs at the block boundaries `cuts` (see [`Layout::cuts`]).
+    pub fn split(self, layout: &Layout, cuts: &[usize]) -> Vec<PairSums<'a>> {
+        let mut parts = Vec::with_capacity(cuts.len());
+        let mut rest = self;
+        for w in cuts.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let pairs = (layout.pair_start[b] - layout.pair_start[a]) as usize;
+            let cross = (layout.cross_start[b] - layout.cross_start[a]) as usize;
+            let spheres = ((b - a) * BLOCK).min(rest.force.len());
+            let (shear, shear_rest) = rest.shear.split_at_mut(pairs);
+            let (cross, cross_rest) = rest.cross.split_at_mut(cross);
+            let (force, force_rest) = rest.force.split_at_mut(spheres);
+            let (torque, torque_rest) = rest.torque.split_at_mut(spheres);
+            parts.push(PairSums {
+                shear,
+                cross,
+                force,
+                torque,
+            });
+            rest = PairSums {
+                shear: shear_rest,
+                cross: cross_rest,
+                force: force_rest,
+                torque: torque_rest,
+            };
         }
+        parts
+    }
+}
+
+impl PairPass<'_> {
+    /// Runs all blocks: on one thread when `cuts` has a single part, else part t of `cuts`
+    /// (see [`Layout::cuts`]) on thread t of the current rayon pool.
+    pub fn run(&self, out: PairSums<'_>, cuts: &[usize]) {
+        let blocks = self.layout.blocks();
+        if blocks == 0 {
+            return;
+        }
+        let simd = simd_available();
+        if cuts.len() <= 2 {
+            self.run_blocks(0..blocks, out, false, simd);
+            return;
+        }
+        let parts: Vec<_> = out
+            .split(self.layout, cuts)
+            .into_iter()
+            .zip(cuts.windows(2))
+            .map(|(out, w)| (w[0]..w[1], out))
+            .collect();
+        super::broadcast_parts(parts, |(range, out)| {
+            if !range.is_empty() {
+                self.run_blocks(range, out, false, simd);
+            }
+        });
     }
 
     /// Splits the outputs at the middle block and recurses (rayon::join when `parallel`).
@@ -223,6 +345,7 @@ impl PairPass<'_> {
         out.cross.fill(Cross::default());
         let mut hits = [(0u32, OWN); HITS];
         let mut cross = 0u32;
+        let mut work = 0u32;
         for first in (0..pairs.len()).step_by(HITS) {
             let end = (first + HITS).min(pairs.len());
             let count = scan(
@@ -236,7 +359,9 @@ impl PairPass<'_> {
                 &mut hits,
             );
             self.flush::<T>(&hits[..count], lo, pairs, &mut out);
+            work += (end - first + 4 * count) as u32;
         }
+        self.layout.cost[b].store(work, Ordering::Relaxed);
     }
 
     /// Evaluates the touching pairs `hits` (local pair index, cross slot or [`OWN`]) of the
@@ -313,6 +438,10 @@ fn scan(
     let mut count = 0;
     let mut next_cross = *cross;
     let shear = &mut shear[..pairs.len()];
+    // pairs that stopped touching but still hold a spring (rare): reset after the loop, so
+    // that the loop itself stores nothing per pair but its `hits` entry
+    let mut opened = [0u32; HITS];
+    let mut n_opened = 0;
     for (k, pair) in pairs.iter().enumerate() {
         let (i, j) = (pair.i as usize, pair.j as usize);
         let d = sub(position[j], position[i]);
@@ -322,10 +451,14 @@ fn scan(
         hits[count & (HITS - 1)] = (first + k as u32, if is_cross { next_cross } else { OWN });
         count += touching as usize;
         next_cross += is_cross as u32;
-        // a contact that has opened forgets its spring
-        let keep = if touching { 1.0 } else { 0.0 };
-        let s = &mut shear[k];
-        *s = [s[0] * keep, s[1] * keep, s[2] * keep];
+        let s = shear[k];
+        let held = (s[0] != 0.0) | (s[1] != 0.0) | (s[2] != 0.0);
+        opened[n_opened & (HITS - 1)] = k as u32;
+        n_opened += (!touching & held) as usize;
+    }
+    // a contact that has opened forgets its spring
+    for &k in &opened[..n_opened] {
+        shear[k as usize] = [0.0; 3];
     }
     *cross = next_cross;
     count
@@ -612,7 +745,7 @@ mod tests {
                 None => want_shear[k] = [0.0; 3],
             }
         }
-        for parallel in [false, true] {
+        for cuts in [vec![0, layout.blocks()], layout.cuts(2)] {
             let mut shear = nl.shear.clone();
             let mut cross = vec![Cross::default(); layout.cross_count()];
             let mut force = vec![[0.0; 3]; n];
@@ -623,7 +756,7 @@ mod tests {
                 force: &mut force,
                 torque: &mut torque,
             };
-            pass.run(out, parallel);
+            pass.run(out, &cuts);
             for s in 0..n {
                 let range = layout.entry_start[s] as usize..layout.entry_start[s + 1] as usize;
                 for &c in &layout.entries[range] {
