@@ -171,16 +171,22 @@ impl LocalPool {
 impl Runner for LocalPool {
     fn run_batch(&self, jobs: &[Job], observer: &dyn RunObserver) -> Vec<RunResult> {
         use rayon::prelude::*;
+        // runs are the unit of parallelism; each run gets a pool of its own with its share of
+        // the workers (all of them for a lone Nelder-Mead evaluation), so that the parallel
+        // passes of one run never wait on a thread busy with another run; a run's numbers do
+        // not depend on how many threads it gets
+        let per_run = (self.pool.current_num_threads() / jobs.len().max(1)).max(1);
         self.pool.install(|| {
             jobs.par_iter()
                 .enumerate()
                 .with_max_len(1)
                 .map(|(index, job)| {
                     observer.started(index, job);
-                    // runs are the unit of parallelism; a run's own parallel passes use the
-                    // workers left idle (fewer jobs than workers), and its numbers do not
-                    // depend on how many threads it gets
-                    let r = execute(job);
+                    let r = match rayon::ThreadPoolBuilder::new().num_threads(per_run).build() {
+                        Ok(own) => own.install(|| execute(job)),
+                        // no thread to spare: run on this worker, correct if slower
+                        Err(_) => execute(job),
+                    };
                     observer.finished(index, job, &r);
                     r
                 })

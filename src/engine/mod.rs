@@ -215,7 +215,6 @@ impl Simulation {
 
     /// Advances one time step.
     pub fn step(&mut self) -> Result<()> {
-
         let dt = self.settings.time_step;
         // the first step builds the list and the initial forces; a simulation restored from a
         // checkpoint has both and continues bit-identically
@@ -409,7 +408,6 @@ impl Simulation {
         );
         self.timings.pairs += clock.elapsed().as_secs_f64();
         let clock = std::time::Instant::now();
-
 
         let n_walls = self.walls.len().max(1);
         let Particles {
@@ -701,22 +699,23 @@ fn on_pool<R: Send>(work: impl FnOnce() -> R + Send) -> R {
     }
 }
 
-/// Runs `work` on each of `parts` on the threads of the current rayon pool, part t on thread t
-/// (at most one part per thread), so that in every pass of a step each thread works on the same
-/// spheres, whose data then stay in that core's cache.
+/// Runs `work` on each of `parts` on the threads of the current rayon pool: the calling
+/// thread takes the first part and idle threads steal the others (rayon::join). On a pool
+/// that is otherwise idle each thread thus gets the same part in every pass of a step and finds
+/// its spheres' data in its own core's cache; on a busy pool (parallel calibration runs,
+/// parallel tests) the caller simply does more parts itself.
 pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
-    let parts: Vec<std::sync::Mutex<Option<A>>> = parts
-        .into_iter()
-        .map(|a| std::sync::Mutex::new(Some(a)))
-        .collect();
-    rayon::broadcast(|ctx| {
-        let part = parts
-            .get(ctx.index())
-            .and_then(|m| m.lock().ok().and_then(|mut a| a.take()));
-        if let Some(a) = part {
-            work(a);
+    fn split<A: Send>(mut parts: Vec<A>, work: &(impl Fn(A) + Sync)) {
+        match parts.len() {
+            0 => {}
+            1 => work(parts.pop().expect("one part")),
+            len => {
+                let right = parts.split_off(len / 2);
+                rayon::join(|| split(parts, work), || split(right, work));
+            }
         }
-    });
+    }
+    split(parts, &work);
 }
 
 /// Splits `v` into consecutive pieces at the slot boundaries `cuts` (first 0, last v.len()
@@ -1043,7 +1042,11 @@ impl Gather<'_> {
         out: &mut [WallOut; WALL_HITS],
     ) {
         use lanes::{LANES, V3};
-        for kind in [PairKind::SphereBase, PairKind::SphereWall, PairKind::SphereSphere] {
+        for kind in [
+            PairKind::SphereBase,
+            PairKind::SphereWall,
+            PairKind::SphereSphere,
+        ] {
             let mut of_kind = [0usize; WALL_HITS];
             let mut m = 0;
             for (h, hit) in hits.iter().enumerate() {
