@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Times the LAMMPS peer (pair gran/hooke/history, one MPI rank, one OpenMP thread) and
-# flumecal's `cargo bench --bench lammps` (one thread) on the same scene, back to back, and
-# prints the ratio of particle-steps per second, ours / LAMMPS.
+# flumecal's `cargo bench --bench lammps` (one thread, then two) on the same scene, back to
+# back, and prints the ratios of particle-steps per second: ours / LAMMPS, and ours on two
+# threads / ours on one.
 #
 # usage: benches/compare_lammps.sh [VENV_DIR]
 #   VENV_DIR   venv holding bin/lmp (default $LAMMPS_VENV or /tmp/lmp); LAMMPS is installed
@@ -44,9 +45,16 @@ ours_out=$(cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend"
 echo "$ours_out"
 ours=$(echo "$ours_out" | sed -n 's/.*particle_steps_per_s=\([0-9.eE+-]*\).*/\1/p')
 
-awk -v t="$l_time" -v p="$l_procs" -v n="$l_steps" -v m="$l_atoms" -v ours="$ours" 'BEGIN {
+echo "== flumecal (benches/lammps.rs, 2 threads)"
+ours2_out=$(cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" FLUMECAL_THREADS=2 \
+    cargo bench --bench lammps 2>/dev/null)
+echo "$ours2_out" | tail -1
+ours2=$(echo "$ours2_out" | sed -n 's/.*particle_steps_per_s=\([0-9.eE+-]*\).*/\1/p')
+
+awk -v t="$l_time" -v p="$l_procs" -v n="$l_steps" -v m="$l_atoms" -v ours="$ours" -v ours2="$ours2" 'BEGIN {
     lammps = m * n / t
     printf "LAMMPS   : %d atoms x %d steps / %.2f s loop time = %.3e particle-steps/s (%d proc)\n", m, n, t, lammps, p
     printf "flumecal : %.3e particle-steps/s (1 thread)\n", ours
     printf "ratio flumecal / LAMMPS = %.2f\n", ours / lammps
+    printf "flumecal 2 threads: %.3e particle-steps/s = %.2fx our 1 thread, %.2fx LAMMPS 1 proc\n", ours2, ours2 / ours, ours2 / lammps
 }'

@@ -40,11 +40,8 @@ fn main() {
             let mut sim = simulate::start(&scene, &packing).unwrap();
             let mut probe = AreaProbe::new(&scene, &sim);
             let start = Instant::now();
-            let mut particle_steps = 0u64;
-            while sim.time + 0.5 * sim.settings.time_step < t_end {
-                particle_steps += sim.len() as u64;
-                sim.step().unwrap();
-            }
+            sim.run_until(t_end).unwrap();
+            let particle_steps = sim.particle_steps;
             let wall = start.elapsed().as_secs_f64();
             let t = sim.timings;
             println!(

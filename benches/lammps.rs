@@ -200,16 +200,12 @@ fn main() {
             "lammps scene: {n0} spheres from {}, dt = {DT:e} s, t_end = {t_end} s, {threads} thread(s)",
             dir.join("settled.data").display()
         );
-        let mut particle_steps = 0u64;
         let mut checkpoints = vec![0.1, 0.2];
         checkpoints.retain(|&t| t <= t_end + 0.5 * DT);
         let start = Instant::now();
         let mut fractions = Vec::new();
-        let mut step = |sim: &mut Simulation, until: f64| {
-            while sim.time + 0.5 * DT < until {
-                particle_steps += sim.len() as u64;
-                sim.step().expect("healthy run");
-            }
+        let step = |sim: &mut Simulation, until: f64| {
+            sim.run_until(until).expect("healthy run");
         };
         for &t in &checkpoints {
             step(&mut sim, t);
@@ -217,6 +213,7 @@ fn main() {
         }
         step(&mut sim, t_end);
         let secs = start.elapsed().as_secs_f64();
+        let particle_steps = sim.particle_steps;
         let lammps = [(0.1, 0.926), (0.2, 0.799)];
         for (t, f) in &fractions {
             let peer = lammps.iter().find(|l| (l.0 - t).abs() < 1e-9).map(|l| l.1);

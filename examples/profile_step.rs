@@ -17,9 +17,18 @@ fn main() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/packings/a19_s1.csv");
     let packing = packing::read(&path, &scene).expect("bundled packing");
     let mut sim = simulate::start(&scene, &packing).expect("scene");
+    let before = sim.timings;
     let start = Instant::now();
     sim.run_steps(steps).expect("run");
     let wall = start.elapsed().as_secs_f64();
+    let t = sim.timings;
+    println!(
+        "seconds per pass: drift {:.3}, rebuild {:.3}, pairs {:.3}, gather {:.3}",
+        t.drift - before.drift,
+        t.rebuild - before.rebuild,
+        t.pairs - before.pairs,
+        t.gather - before.gather
+    );
     println!(
         "{steps} steps of {} spheres in {wall:.2} s: {:.3e} particle-steps/s; at the end {} candidate pairs, {} touching, {} rebuilds",
         sim.len(),

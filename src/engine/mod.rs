@@ -20,6 +20,7 @@ pub mod lanes;
 pub mod neighbor;
 pub mod pairs;
 pub mod state;
+pub mod team;
 pub mod walls;
 
 use crate::contact::{ContactTable, PairKind};
@@ -30,6 +31,10 @@ use serde::{Deserialize, Serialize};
 pub use state::Particles;
 use state::{add, dot, scale, sub};
 pub use walls::Wall;
+
+/// Smallest scene that [`Simulation::run_steps`] runs with a [`team`] of threads: four
+/// blocks of the pair pass.
+pub const TEAM_MIN_SPHERES: usize = 4 * pairs::BLOCK;
 
 /// Settings of the integrator and the safety checks.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -94,6 +99,10 @@ pub struct Simulation {
     pub time: f64,
     /// Steps taken.
     pub steps: u64,
+    /// Sum over the steps taken of the number of spheres (particle-steps, the unit of the
+    /// speed figures).
+    #[serde(default)]
+    pub particle_steps: u64,
     /// (id, time) of every sphere removed by the keep region.
     pub removed: Vec<(u32, f64)>,
     /// Total energy bound used by the energy check (J), set at the first step.
@@ -165,6 +174,7 @@ impl Simulation {
             wall_shear: vec![[0.0; 3]; n * n_walls.max(1)],
             time: 0.0,
             steps: 0,
+            particle_steps: 0,
             removed: Vec::new(),
             energy_ceiling: None,
             removed_energy: 0.0,
@@ -193,9 +203,9 @@ impl Simulation {
         self.particles.is_empty()
     }
 
-    /// Advances `n` steps.
+    /// Advances `n` steps (see [`Simulation::team_size`] for the threads used).
     pub fn run_steps(&mut self, n: u64) -> Result<()> {
-        on_pool(|| {
+        team::with_team(self.team_size(), || {
             for _ in 0..n {
                 self.step()?;
             }
@@ -203,14 +213,30 @@ impl Simulation {
         })
     }
 
-    /// Advances until the simulated time reaches `t_end` (s) (to within half a step).
+    /// Advances until the simulated time reaches `t_end` (s) (to within half a step); see
+    /// [`Simulation::team_size`] for the threads used.
     pub fn run_until(&mut self, t_end: f64) -> Result<()> {
-        on_pool(|| {
+        team::with_team(self.team_size(), || {
             while self.time + 0.5 * self.settings.time_step < t_end {
                 self.step()?;
             }
             Ok(())
         })
+    }
+
+    /// Threads a step is shared between, and the size of the [`team`] that
+    /// [`Simulation::run_steps`] and [`Simulation::run_until`] start: as many as the current
+    /// rayon pool has, for scenes of at least [`TEAM_MIN_SPHERES`]; smaller scenes (too
+    /// little work per pass to share) run on one thread, so that many small runs side by side
+    /// (tests, calibration) do not wait on or spin against each other. A lone
+    /// [`Simulation::step`] starts no team and shares its passes through rayon::join.
+    /// Results are the same either way.
+    pub fn team_size(&self) -> usize {
+        if self.len() >= TEAM_MIN_SPHERES {
+            rayon::current_num_threads()
+        } else {
+            1
+        }
     }
 
     /// Advances one time step.
@@ -245,6 +271,7 @@ impl Simulation {
         self.compute_forces(true);
         self.time += dt;
         self.steps += 1;
+        self.particle_steps += self.particles.len() as u64;
         if self.steps % self.settings.check_every == 0 {
             self.check_health()?;
         }
@@ -370,7 +397,7 @@ impl Simulation {
             self.refresh_near_walls();
         }
         let dt = self.settings.time_step;
-        let threads = rayon::current_num_threads();
+        let threads = self.team_size();
         let parallel = threads > 1;
         let nl = &mut self.neighbors;
         let n = self.particles.len();
@@ -481,6 +508,7 @@ impl Simulation {
     /// Also decides whether the list must be rebuilt (some sphere moved more than half the skin
     /// or left the keep region): an OR over spheres, so independent of the thread count.
     fn kick_drift(&mut self, dt: f64) {
+        let threads = self.team_size();
         let p = &mut self.particles;
         let reference = &self.neighbors.reference;
         if reference.len() != p.len() {
@@ -501,7 +529,6 @@ impl Simulation {
             limit: 0.25 * self.neighbors.skin * self.neighbors.skin,
             keep: self.settings.keep_region,
         };
-        let threads = rayon::current_num_threads();
         let due = if threads == 1 {
             ctx.chunk(0, &mut p.position, &mut p.velocity, &mut p.spin)
         } else {
@@ -687,24 +714,26 @@ impl Simulation {
     }
 }
 
-/// Runs `work` on a thread of the current rayon pool when it has several threads, so that the
-/// parallel passes of each step split work between threads of the pool that are already
-/// awake, rather than handing every pass over from a thread outside it.
-fn on_pool<R: Send>(work: impl FnOnce() -> R + Send) -> R {
-    if rayon::current_num_threads() > 1 && rayon::current_thread_index().is_none() {
-        // the closure of `rayon::scope` runs on a thread of the pool
-        rayon::scope(|_| work())
-    } else {
-        work()
-    }
-}
-
-/// Runs `work` on each of `parts` on the threads of the current rayon pool: the calling
-/// thread takes the first part and idle threads steal the others (rayon::join). On a pool
-/// that is otherwise idle each thread thus gets the same part in every pass of a step and finds
-/// its spheres' data in its own core's cache; on a busy pool (parallel calibration runs,
-/// parallel tests) the caller simply does more parts itself.
+/// Runs `work` on each of `parts`, part t on member t of this thread's [`team`] when it leads
+/// one of that size (each thread then gets the same part in every pass of a step and finds its
+/// spheres' data in its own core's cache); otherwise with rayon::join, the calling thread
+/// taking the first part and idle pool threads stealing the others.
 pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
+    if team::size() == Some(parts.len()) {
+        let slots: Vec<std::sync::Mutex<Option<A>>> = parts
+            .into_iter()
+            .map(|a| std::sync::Mutex::new(Some(a)))
+            .collect();
+        team::run(&|t| {
+            let part = slots
+                .get(t)
+                .and_then(|m| m.lock().ok().and_then(|mut a| a.take()));
+            if let Some(a) = part {
+                work(a);
+            }
+        });
+        return;
+    }
     fn split<A: Send>(mut parts: Vec<A>, work: &(impl Fn(A) + Sync)) {
         match parts.len() {
             0 => {}
