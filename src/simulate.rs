@@ -335,7 +335,10 @@ pub fn run_forward(
 ) -> Result<Summary> {
     options.validate()?;
     let _lock = io::DirLock::acquire(out)?;
-    let fp = fingerprint(&(scene, &packing.centres, &packing.diameters, options));
+    // the version is part of it: another engine may sum in another order, and a resumed run
+    // must give the numbers of an uninterrupted one
+    let version = env!("CARGO_PKG_VERSION");
+    let fp = fingerprint(&(version, scene, &packing.centres, &packing.diameters, options));
     let checkpoint_path = out.join("checkpoint.json");
     let (mut sim, mut samples, mut probe) = match load_checkpoint(&checkpoint_path, &fp)? {
         Some(c) => {
@@ -484,7 +487,7 @@ fn load_checkpoint(path: &Path, fingerprint: &str) -> Result<Option<Checkpoint>>
         )
     })?;
     if c.fingerprint != fingerprint {
-        return Err(Error::input(path, 0, "fingerprint", "this checkpoint was made with other inputs (scene, packing, friction or options); use another --out folder or delete the checkpoint"));
+        return Err(Error::input(path, 0, "fingerprint", "this checkpoint was made with other inputs (scene, packing, friction or options) or another flumecal version; use another --out folder or delete the checkpoint"));
     }
     Ok(Some(c))
 }
