@@ -338,7 +338,13 @@ pub fn run_forward(
     // the version is part of it: another engine may sum in another order, and a resumed run
     // must give the numbers of an uninterrupted one
     let version = env!("CARGO_PKG_VERSION");
-    let fp = fingerprint(&(version, scene, &packing.centres, &packing.diameters, options));
+    let fp = fingerprint(&(
+        version,
+        scene,
+        &packing.centres,
+        &packing.diameters,
+        options,
+    ));
     let checkpoint_path = out.join("checkpoint.json");
     let (mut sim, mut samples, mut probe) = match load_checkpoint(&checkpoint_path, &fp)? {
         Some(c) => {

@@ -379,3 +379,39 @@ fn same_result_on_one_and_two_threads_and_twice() {
     assert_eq!(one, run(1), "two runs on one thread differ");
     assert_eq!(one, run(2), "one and two threads differ");
 }
+
+/// More than 64 walls (beyond the per-sphere wall masks) take the scalar wall path; far walls
+/// that never touch must leave the result as it is with the box alone.
+#[test]
+fn many_far_walls_change_nothing() {
+    let run = |extra: usize| {
+        let (lo, hi) = ([0.0; 3], [0.2, 0.3, 0.1]);
+        let mut walls = closed_box(lo, hi);
+        for k in 0..extra {
+            // 1 m below the box, facing up, out of every sphere's reach
+            let y = -1.0 - 0.01 * k as f64;
+            walls.push(Wall::rectangle(
+                &format!("far{k}"),
+                PairKind::SphereWall,
+                Vector3::new(0.0, y, 0.0),
+                Vector3::new(0.0, 0.0, 0.1),
+                Vector3::new(0.2, 0.0, 0.0),
+            ));
+        }
+        let mut s = Simulation::new(
+            random_spheres(300, lo, hi, 11),
+            walls,
+            table(0.9, [0.3; 3]),
+            settings(2e-6, [0.5, -9.81, 0.0]),
+        )
+        .unwrap();
+        // 0.1 s: the spheres fall about 5 cm and pile on the base and the +x wall
+        s.run_until(0.1).unwrap();
+        s.particles
+    };
+    let with_box = run(0);
+    let many = run(70);
+    assert_eq!(with_box.position, many.position);
+    assert_eq!(with_box.velocity, many.velocity);
+    assert_eq!(with_box.spin, many.spin);
+}

@@ -1022,14 +1022,7 @@ impl Gather<'_> {
                     self.record_gather_cost(slot, work);
                     work = 0;
                 }
-                let slot = first + k;
-                let (mut f, mut t) = (self.sum_force[slot], self.sum_torque[slot]);
-                let range = self.cross_start[slot] as usize..self.cross_start[slot + 1] as usize;
-                for &c in &self.cross_entries[range] {
-                    let cross = &self.cross[c as usize];
-                    f = add(f, cross.force);
-                    t = add(t, cross.torque);
-                }
+                let (mut f, mut t) = self.pair_sums(slot);
                 work += 1;
                 while h < count && hits[h].sphere as usize == k {
                     f = add(f, out[h].force);
@@ -1153,7 +1146,8 @@ impl Gather<'_> {
         torque[k] = t;
     }
 
-    /// Scalar form of [`Gather::chunk_lanes`], for scenes with more than 64 walls.
+    /// Scalar form of [`Gather::chunk_lanes`], for scenes with more than 64 walls (beyond
+    /// what the `near_walls` bit masks hold): every sphere is tested against every wall.
     fn chunk_scalar(
         &self,
         first: usize,
@@ -1166,50 +1160,29 @@ impl Gather<'_> {
         let n_walls = self.n_walls;
         for k in 0..force.len() {
             let slot = first + k;
-            let (mut f, mut t) = (self.sum_force[slot], self.sum_torque[slot]);
-            let range = self.cross_start[slot] as usize..self.cross_start[slot + 1] as usize;
-            for &c in &self.cross_entries[range] {
-                let cross = &self.cross[c as usize];
-                f = add(f, cross.force);
-                t = add(t, cross.torque);
-            }
-            let pos = self.position[slot];
-            let r = self.radius[slot];
+            let (mut f, mut t) = self.pair_sums(slot);
+            let (pos, r) = (self.position[slot], self.radius[slot]);
             let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
             let (v, w) = (velocity[k], spin[k]);
-            if self.planes.len() <= 64 {
-                let mut near = self.near_walls[slot];
-                while near != 0 {
-                    let i = near.trailing_zeros() as usize;
-                    near &= near - 1;
-                    self.wall(
-                        &self.planes[i],
-                        &mut shears[i],
-                        pos,
-                        r,
-                        v,
-                        w,
-                        &mut f,
-                        &mut t,
-                    );
-                }
-            } else {
-                for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
-                    self.wall(plane, shear, pos, r, v, w, &mut f, &mut t);
-                }
+            for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
+                self.wall(plane, shear, pos, r, v, w, &mut f, &mut t);
             }
-            // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
-            velocity[k] = add(
-                velocity[k],
-                scale(sub(f, force[k]), self.half * self.inv_mass[slot]),
-            );
-            spin[k] = add(
-                spin[k],
-                scale(sub(t, torque[k]), self.half * self.inv_inertia[slot]),
-            );
-            force[k] = f;
-            torque[k] = t;
+            self.kick(slot, k, f, t, force, torque, velocity, spin);
         }
+    }
+
+    /// Gravity plus the pair forces of sphere `slot` (own block, then its cross slots in pair
+    /// order) (N), and its pair torques (N m).
+    #[inline(always)]
+    fn pair_sums(&self, slot: usize) -> ([f64; 3], [f64; 3]) {
+        let (mut f, mut t) = (self.sum_force[slot], self.sum_torque[slot]);
+        let range = self.cross_start[slot] as usize..self.cross_start[slot + 1] as usize;
+        for &c in &self.cross_entries[range] {
+            let cross = &self.cross[c as usize];
+            f = add(f, cross.force);
+            t = add(t, cross.torque);
+        }
+        (f, t)
     }
 
     /// Contact of one sphere with one wall, added to its force `f` and torque `t`.
