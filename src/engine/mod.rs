@@ -381,7 +381,8 @@ impl Simulation {
         nl.shear = shear;
     }
 
-    /// Pair forces into per-pair slots, then per-sphere sums, walls, gravity, (half kick).
+    /// The pair pass (blocks and cross slots, see [`pairs`]), then per sphere its cross slots,
+    /// walls and the second half kick (none when `kick` is false: the initial forces).
     fn compute_forces(&mut self, kick: bool) {
         let walls_changed = match &self.near_for {
             Some(keys) => {
