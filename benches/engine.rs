@@ -68,14 +68,7 @@ fn time(sim: &Simulation, threads: usize, steps: u64) -> f64 {
         let before = s.timings;
         s.run_steps(steps).unwrap();
         let rate = (s.len() as u64 * steps) as f64 / start.elapsed().as_secs_f64();
-        let t = s.timings;
-        println!(
-            "  {threads} thread(s), seconds per pass: drift {:.2}, rebuild {:.2}, pairs {:.2}, gather {:.2}",
-            t.drift - before.drift,
-            t.rebuild - before.rebuild,
-            t.pairs - before.pairs,
-            t.gather - before.gather
-        );
+        println!("  {threads} thread(s), {}", s.timings.since(&before));
         rate
     })
 }

@@ -43,10 +43,9 @@ fn main() {
             sim.run_until(t_end).unwrap();
             let particle_steps = sim.particle_steps;
             let wall = start.elapsed().as_secs_f64();
-            let t = sim.timings;
             println!(
-                "  {threads} thread(s), seconds per pass: drift {:.2}, rebuild {:.2}, pairs {:.2}, gather {:.2}; {} rebuilds",
-                t.drift, t.rebuild, t.pairs, t.gather, sim.neighbors.rebuilds
+                "  {threads} thread(s), {}; {} rebuilds",
+                sim.timings, sim.neighbors.rebuilds
             );
             (
                 particle_steps as f64 / wall,

@@ -21,14 +21,7 @@ fn main() {
     let start = Instant::now();
     sim.run_steps(steps).expect("run");
     let wall = start.elapsed().as_secs_f64();
-    let t = sim.timings;
-    println!(
-        "seconds per pass: drift {:.3}, rebuild {:.3}, pairs {:.3}, gather {:.3}",
-        t.drift - before.drift,
-        t.rebuild - before.rebuild,
-        t.pairs - before.pairs,
-        t.gather - before.gather
-    );
+    println!("{}", sim.timings.since(&before));
     println!(
         "{steps} steps of {} spheres in {wall:.2} s: {:.3e} particle-steps/s; at the end {} candidate pairs, {} touching, {} rebuilds",
         sim.len(),

@@ -95,6 +95,20 @@ impl Neg for Portable {
     }
 }
 
+impl Portable {
+    /// Per lane: `yes` where `test(a, b)`, else `no`.
+    #[inline(always)]
+    fn pick(a: Self, b: Self, yes: Self, no: Self, test: impl Fn(f64, f64) -> bool) -> Self {
+        Portable(std::array::from_fn(|l| {
+            if test(a.0[l], b.0[l]) {
+                yes.0[l]
+            } else {
+                no.0[l]
+            }
+        }))
+    }
+}
+
 impl Lanes for Portable {
     #[inline(always)]
     fn splat(x: f64) -> Self {
@@ -114,43 +128,19 @@ impl Lanes for Portable {
     }
     #[inline(always)]
     fn max(self, o: Self) -> Self {
-        Portable(std::array::from_fn(|l| {
-            if self.0[l] > o.0[l] {
-                self.0[l]
-            } else {
-                o.0[l]
-            }
-        }))
+        Portable::pick(self, o, self, o, |x, y| x > y)
     }
     #[inline(always)]
     fn where_gt(a: Self, b: Self, yes: Self, no: Self) -> Self {
-        Portable(std::array::from_fn(|l| {
-            if a.0[l] > b.0[l] {
-                yes.0[l]
-            } else {
-                no.0[l]
-            }
-        }))
+        Portable::pick(a, b, yes, no, |x, y| x > y)
     }
     #[inline(always)]
     fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self {
-        Portable(std::array::from_fn(|l| {
-            if a.0[l] != b.0[l] {
-                yes.0[l]
-            } else {
-                no.0[l]
-            }
-        }))
+        Portable::pick(a, b, yes, no, |x, y| x != y)
     }
     #[inline(always)]
     fn where_eq(a: Self, b: Self, yes: Self, no: Self) -> Self {
-        Portable(std::array::from_fn(|l| {
-            if a.0[l] == b.0[l] {
-                yes.0[l]
-            } else {
-                no.0[l]
-            }
-        }))
+        Portable::pick(a, b, yes, no, |x, y| x == y)
     }
     #[inline(always)]
     fn cbrt_guess(self) -> Self {

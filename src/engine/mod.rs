@@ -80,6 +80,28 @@ pub struct PassTimes {
     pub gather: f64,
 }
 
+impl PassTimes {
+    /// The time spent since `earlier` was read.
+    pub fn since(&self, earlier: &PassTimes) -> PassTimes {
+        PassTimes {
+            drift: self.drift - earlier.drift,
+            rebuild: self.rebuild - earlier.rebuild,
+            pairs: self.pairs - earlier.pairs,
+            gather: self.gather - earlier.gather,
+        }
+    }
+}
+
+impl std::fmt::Display for PassTimes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "seconds per pass: drift {:.2}, rebuild {:.2}, pairs {:.2}, gather {:.2}",
+            self.drift, self.rebuild, self.pairs, self.gather
+        )
+    }
+}
+
 /// A running simulation: spheres, walls, contact constants and the contact history.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Simulation {
@@ -477,7 +499,14 @@ impl Simulation {
             n_walls,
         };
         if !parallel {
-            ctx.chunk(0, force, torque, velocity, spin, &mut self.wall_shear);
+            ctx.chunk(GatherPart {
+                first: 0,
+                force,
+                torque,
+                velocity,
+                spin,
+                wall_shear: &mut self.wall_shear,
+            });
         } else {
             let cuts = &self.slot_cuts;
             let parts: Vec<_> = split_at_cuts(force, cuts, 1)
@@ -491,7 +520,14 @@ impl Simulation {
             broadcast_parts(
                 parts,
                 |(((((force, torque), velocity), spin), wall_shear), &first)| {
-                    ctx.chunk(first, force, torque, velocity, spin, wall_shear);
+                    ctx.chunk(GatherPart {
+                        first,
+                        force,
+                        torque,
+                        velocity,
+                        spin,
+                        wall_shear,
+                    });
                 },
             );
         }
@@ -535,15 +571,17 @@ impl Simulation {
         } else {
             // the slot ranges of the last force pass, so each thread keeps its spheres
             let n = p.len();
-            let mut cuts = self.slot_cuts.clone();
+            let even: Vec<usize>;
+            let mut cuts: &[usize] = &self.slot_cuts;
             if cuts.len() != threads + 1 || cuts.last() != Some(&n) {
-                cuts = (0..=threads).map(|t| t * n / threads).collect();
+                even = (0..=threads).map(|t| t * n / threads).collect();
+                cuts = &even;
             }
             let due = std::sync::atomic::AtomicBool::new(false);
-            let parts: Vec<_> = split_at_cuts(&mut p.position, &cuts, 1)
+            let parts: Vec<_> = split_at_cuts(&mut p.position, cuts, 1)
                 .into_iter()
-                .zip(split_at_cuts(&mut p.velocity, &cuts, 1))
-                .zip(split_at_cuts(&mut p.spin, &cuts, 1))
+                .zip(split_at_cuts(&mut p.velocity, cuts, 1))
+                .zip(split_at_cuts(&mut p.spin, cuts, 1))
                 .zip(cuts.iter())
                 .collect();
             broadcast_parts(parts, |(((x, v), w), &first)| {
@@ -916,44 +954,40 @@ struct WallOut {
     shear: [f64; 3],
 }
 
+/// The spheres from slot `first` on that one call of the gather pass updates: their force
+/// and torque (N, N m; old on entry, new on return), velocity and spin (predicted on entry,
+/// end of step on return) and wall springs (N, `n_walls` per sphere).
+struct GatherPart<'s> {
+    first: usize,
+    force: &'s mut [[f64; 3]],
+    torque: &'s mut [[f64; 3]],
+    velocity: &'s mut [[f64; 3]],
+    spin: &'s mut [[f64; 3]],
+    wall_shear: &'s mut [[f64; 3]],
+}
+
 impl Gather<'_> {
     /// [`Gather::chunk_lanes`] with AVX lanes where the CPU has AVX2, else portable lanes;
     /// the scalar path when there are more than 64 walls.
-    fn chunk(
-        &self,
-        first: usize,
-        force: &mut [[f64; 3]],
-        torque: &mut [[f64; 3]],
-        velocity: &mut [[f64; 3]],
-        spin: &mut [[f64; 3]],
-        wall_shear: &mut [[f64; 3]],
-    ) {
+    fn chunk(&self, part: GatherPart<'_>) {
         if self.planes.len() > 64 {
-            self.chunk_scalar(first, force, torque, velocity, spin, wall_shear);
+            self.chunk_scalar(part);
             return;
         }
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
+        if pairs::simd_available() {
             // SAFETY: the CPU has AVX2.
-            unsafe { self.chunk_avx2(first, force, torque, velocity, spin, wall_shear) };
+            unsafe { self.chunk_avx2(part) };
             return;
         }
-        self.chunk_lanes::<lanes::Portable>(first, force, torque, velocity, spin, wall_shear);
+        self.chunk_lanes::<lanes::Portable>(part);
     }
 
     /// [`Gather::chunk_lanes`] with AVX lanes, compiled for AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn chunk_avx2(
-        &self,
-        first: usize,
-        force: &mut [[f64; 3]],
-        torque: &mut [[f64; 3]],
-        velocity: &mut [[f64; 3]],
-        spin: &mut [[f64; 3]],
-        wall_shear: &mut [[f64; 3]],
-    ) {
-        self.chunk_lanes::<lanes::Avx>(first, force, torque, velocity, spin, wall_shear)
+    unsafe fn chunk_avx2(&self, part: GatherPart<'_>) {
+        self.chunk_lanes::<lanes::Avx>(part)
     }
 
     /// Own-block sums plus cross slots in pair order, wall contacts in wall order (evaluated
@@ -961,15 +995,15 @@ impl Gather<'_> {
     /// spin: the same operations as [`forces::sphere_wall`]), and the second half kick of the
     /// spheres from slot `first` on.
     #[inline(always)]
-    fn chunk_lanes<T: lanes::Lanes>(
-        &self,
-        first: usize,
-        force: &mut [[f64; 3]],
-        torque: &mut [[f64; 3]],
-        velocity: &mut [[f64; 3]],
-        spin: &mut [[f64; 3]],
-        wall_shear: &mut [[f64; 3]],
-    ) {
+    fn chunk_lanes<T: lanes::Lanes>(&self, part: GatherPart<'_>) {
+        let GatherPart {
+            first,
+            force,
+            torque,
+            velocity,
+            spin,
+            wall_shear,
+        } = part;
         let n_walls = self.n_walls;
         let n = force.len();
         let mut hits = [WallHit::default(); WALL_HITS];
@@ -1149,15 +1183,15 @@ impl Gather<'_> {
 
     /// Scalar form of [`Gather::chunk_lanes`], for scenes with more than 64 walls (beyond
     /// what the `near_walls` bit masks hold): every sphere is tested against every wall.
-    fn chunk_scalar(
-        &self,
-        first: usize,
-        force: &mut [[f64; 3]],
-        torque: &mut [[f64; 3]],
-        velocity: &mut [[f64; 3]],
-        spin: &mut [[f64; 3]],
-        wall_shear: &mut [[f64; 3]],
-    ) {
+    fn chunk_scalar(&self, part: GatherPart<'_>) {
+        let GatherPart {
+            first,
+            force,
+            torque,
+            velocity,
+            spin,
+            wall_shear,
+        } = part;
         let n_walls = self.n_walls;
         for k in 0..force.len() {
             let slot = first + k;

@@ -48,23 +48,6 @@ impl NeighborList {
         }
     }
 
-    /// Largest squared displacement of any sphere since the last rebuild (m^2).
-    pub fn needs_rebuild(&self, particles: &Particles) -> bool {
-        if self.reference.len() != particles.len() {
-            return true;
-        }
-        let limit = 0.25 * self.skin * self.skin;
-        particles
-            .position
-            .iter()
-            .zip(&self.reference)
-            .any(|(p, r)| {
-                let d = sub(*p, *r);
-                let d2 = dot(d, d);
-                d2 > limit || d2.is_nan()
-            })
-    }
-
     /// Rebuilds the pair list for the current positions, carrying contact history over by id.
     /// `old_ids` are the sphere ids of the slots the current list refers to.
     pub fn rebuild(&mut self, particles: &Particles, old_ids: &[u32], grid: &mut Grid) {

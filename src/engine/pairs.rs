@@ -122,6 +122,9 @@ impl Layout {
     /// of a step use the same cuts: each thread then finds the data of its spheres in its own
     /// core's cache, which matters more than a perfect balance of any one pass.
     pub fn cuts(&self, parts: usize) -> Vec<usize> {
+        if parts <= 1 {
+            return vec![0, self.blocks()];
+        }
         let cost: Vec<f64> = self
             .cost
             .iter()
@@ -471,8 +474,8 @@ pub fn gravity_force(gravity: [f64; 3], mass: f64) -> [f64; 3] {
     add(super::state::scale(gravity, mass), [0.0; 3])
 }
 
-/// True when the CPU can run the AVX2 build of the kernel.
-fn simd_available() -> bool {
+/// True when the CPU can run the AVX2 builds of the kernel.
+pub(crate) fn simd_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::is_x86_feature_detected!("avx2")
