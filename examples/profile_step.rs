@@ -1,5 +1,7 @@
 //! Profiling driver: the full-size flume from the bundled packing `data/packings/a19_s1.csv`
 //! at 19 degrees, then N steps (argument 1, default 1000) on the current rayon pool.
+//! Prints the time per pass, the speed and a digest of the final state (equal digests, equal
+//! states: for checking that a change leaves results bit for bit the same).
 //! For repeatable instruction counts:
 //! `RAYON_NUM_THREADS=1 valgrind --tool=callgrind target/release/examples/profile_step 500`.
 
@@ -30,4 +32,11 @@ fn main() {
         sim.contact_count(),
         sim.neighbors.rebuilds,
     );
+    // FNV-1a over the bits of every centre and velocity: equal digests, equal states
+    let mut digest = 0xcbf2_9ce4_8422_2325u64;
+    let p = &sim.particles;
+    for v in p.position.iter().chain(&p.velocity).flatten() {
+        digest = (digest ^ v.to_bits()).wrapping_mul(0x100_0000_01b3);
+    }
+    println!("state digest {digest:016x}");
 }

@@ -10,8 +10,8 @@
 //!
 //! One step is velocity Verlet in three flat passes: (1) half kick and drift of every sphere,
 //! (2) the pair pass: per block of slots, the forces of the touching candidate pairs summed into
-//! the block's spheres, forces on spheres of later blocks into cross slots, (3) for every
-//! sphere its cross slots in pair order, its wall contacts and the second half kick. The
+//! the block's spheres, forces on spheres of later blocks into cross lists, (3) for every
+//! sphere its cross-list entries in pair order, its wall contacts and the second half kick. The
 //! blocks and every summation order are fixed by the slots alone, so runs are bit-identical on
 //! any number of threads (and on CPUs with or without AVX2).
 
@@ -137,9 +137,11 @@ pub struct Simulation {
     /// Block layout of the pair list (see [`pairs`]).
     #[serde(skip)]
     layout: pairs::Layout,
-    /// Cross slots of the pair pass.
+    /// Cross lists of the pair pass, and the length of each block's list.
     #[serde(skip)]
     cross: Vec<pairs::Cross>,
+    #[serde(skip)]
+    cross_len: Vec<[u32; 2]>,
     #[serde(skip)]
     planes: Vec<Plane>,
     /// Slot boundaries of the parts each thread works on (see [`broadcast_parts`]).
@@ -203,6 +205,7 @@ impl Simulation {
             grid: Grid::default(),
             layout: pairs::Layout::default(),
             cross: Vec::new(),
+            cross_len: Vec::new(),
             slot_cuts: Vec::new(),
             planes: Vec::new(),
             sum_force: Vec::new(),
@@ -403,8 +406,8 @@ impl Simulation {
         nl.shear = shear;
     }
 
-    /// The pair pass (blocks and cross slots, see [`pairs`]), then per sphere its cross slots,
-    /// walls and the second half kick (none when `kick` is false: the initial forces).
+    /// The pair pass (blocks and cross lists, see [`pairs`]), then per sphere its cross-list
+    /// entries, walls and the second half kick (none when `kick` is false: the initial forces).
     fn compute_forces(&mut self, kick: bool) {
         let walls_changed = match &self.near_for {
             Some(keys) => {
@@ -431,6 +434,7 @@ impl Simulation {
             .extend(block_cuts.iter().map(|&b| (b * pairs::BLOCK).min(n)));
         self.cross
             .resize(self.layout.cross_count(), pairs::Cross::default());
+        self.cross_len.resize(self.layout.blocks(), [0; 2]);
         self.sum_force.resize(n, [0.0; 3]);
         self.sum_torque.resize(n, [0.0; 3]);
         let p = &self.particles;
@@ -451,6 +455,7 @@ impl Simulation {
             pairs::PairSums {
                 shear: &mut nl.shear,
                 cross: &mut self.cross,
+                cross_len: &mut self.cross_len,
                 force: &mut self.sum_force,
                 torque: &mut self.sum_torque,
             },
@@ -483,11 +488,9 @@ impl Simulation {
             walls: &self.walls,
             planes: &self.planes,
             near_walls: &self.near_walls,
-            sum_force: &self.sum_force,
-            sum_torque: &self.sum_torque,
             cross: &self.cross,
-            cross_start: &self.layout.entry_start,
-            cross_entries: &self.layout.entries,
+            cross_start: &self.layout.cross_start,
+            cross_len: &self.cross_len,
             gather_cost: &self.layout.gather_cost,
             contact: &self.contact,
             position,
@@ -501,6 +504,8 @@ impl Simulation {
         if !parallel {
             ctx.chunk(GatherPart {
                 first: 0,
+                sum_force: &mut self.sum_force,
+                sum_torque: &mut self.sum_torque,
                 force,
                 torque,
                 velocity,
@@ -509,27 +514,29 @@ impl Simulation {
             });
         } else {
             let cuts = &self.slot_cuts;
-            let parts: Vec<_> = split_at_cuts(force, cuts, 1)
-                .into_iter()
-                .zip(split_at_cuts(torque, cuts, 1))
-                .zip(split_at_cuts(velocity, cuts, 1))
-                .zip(split_at_cuts(spin, cuts, 1))
-                .zip(split_at_cuts(&mut self.wall_shear, cuts, n_walls))
-                .zip(cuts.iter())
-                .collect();
-            broadcast_parts(
-                parts,
-                |(((((force, torque), velocity), spin), wall_shear), &first)| {
-                    ctx.chunk(GatherPart {
+            let mut force = split_at_cuts(force, cuts, 1).into_iter();
+            let mut torque = split_at_cuts(torque, cuts, 1).into_iter();
+            let mut velocity = split_at_cuts(velocity, cuts, 1).into_iter();
+            let mut spin = split_at_cuts(spin, cuts, 1).into_iter();
+            let mut wall_shear = split_at_cuts(&mut self.wall_shear, cuts, n_walls).into_iter();
+            let mut sum_force = split_at_cuts(&mut self.sum_force, cuts, 1).into_iter();
+            let mut sum_torque = split_at_cuts(&mut self.sum_torque, cuts, 1).into_iter();
+            let parts: Vec<GatherPart> = cuts[..cuts.len() - 1]
+                .iter()
+                .filter_map(|&first| {
+                    Some(GatherPart {
                         first,
-                        force,
-                        torque,
-                        velocity,
-                        spin,
-                        wall_shear,
-                    });
-                },
-            );
+                        sum_force: sum_force.next()?,
+                        sum_torque: sum_torque.next()?,
+                        force: force.next()?,
+                        torque: torque.next()?,
+                        velocity: velocity.next()?,
+                        spin: spin.next()?,
+                        wall_shear: wall_shear.next()?,
+                    })
+                })
+                .collect();
+            broadcast_parts(parts, |part| ctx.chunk(part));
         }
         self.timings.gather += clock.elapsed().as_secs_f64();
     }
@@ -914,14 +921,10 @@ struct Gather<'a> {
     walls: &'a [Wall],
     planes: &'a [Plane],
     near_walls: &'a [u64],
-    /// Gravity plus own-block pair forces per sphere (see [`pairs`]).
-    sum_force: &'a [[f64; 3]],
-    /// Own-block pair torques per sphere.
-    sum_torque: &'a [[f64; 3]],
-    /// Cross slots, and each sphere's list of them.
+    /// Cross lists of the pair pass: room per block, and filled length (see [`pairs`]).
     cross: &'a [pairs::Cross],
     cross_start: &'a [u32],
-    cross_entries: &'a [u32],
+    cross_len: &'a [[u32; 2]],
     /// Per block, the work of the last gather, for balancing threads.
     gather_cost: &'a [std::sync::atomic::AtomicU32],
     contact: &'a ContactTable,
@@ -954,11 +957,14 @@ struct WallOut {
     shear: [f64; 3],
 }
 
-/// The spheres from slot `first` on that one call of the gather pass updates: their force
+/// The spheres from slot `first` on that one call of the gather pass updates: their pair sums
+/// (gravity plus own-block pair forces, N, and pair torques, N m; see [`pairs`]), their force
 /// and torque (N, N m; old on entry, new on return), velocity and spin (predicted on entry,
 /// end of step on return) and wall springs (N, `n_walls` per sphere).
 struct GatherPart<'s> {
     first: usize,
+    sum_force: &'s mut [[f64; 3]],
+    sum_torque: &'s mut [[f64; 3]],
     force: &'s mut [[f64; 3]],
     torque: &'s mut [[f64; 3]],
     velocity: &'s mut [[f64; 3]],
@@ -990,7 +996,7 @@ impl Gather<'_> {
         self.chunk_lanes::<lanes::Avx>(part)
     }
 
-    /// Own-block sums plus cross slots in pair order, wall contacts in wall order (evaluated
+    /// Own-block sums plus cross-list entries in pair order, wall contacts in wall order (evaluated
     /// in batches by [`pairs::kernel`], with the wall as a second body of radius 0 and no
     /// spin: the same operations as [`forces::sphere_wall`]), and the second half kick of the
     /// spheres from slot `first` on.
@@ -998,12 +1004,15 @@ impl Gather<'_> {
     fn chunk_lanes<T: lanes::Lanes>(&self, part: GatherPart<'_>) {
         let GatherPart {
             first,
+            sum_force,
+            sum_torque,
             force,
             torque,
             velocity,
             spin,
             wall_shear,
         } = part;
+        self.add_cross(first, sum_force, sum_torque);
         let n_walls = self.n_walls;
         let n = force.len();
         let mut hits = [WallHit::default(); WALL_HITS];
@@ -1057,7 +1066,7 @@ impl Gather<'_> {
                     self.record_gather_cost(slot, work);
                     work = 0;
                 }
-                let (mut f, mut t) = self.pair_sums(slot);
+                let (mut f, mut t) = (sum_force[k], sum_torque[k]);
                 work += 1;
                 while h < count && hits[h].sphere as usize == k {
                     f = add(f, out[h].force);
@@ -1186,16 +1195,19 @@ impl Gather<'_> {
     fn chunk_scalar(&self, part: GatherPart<'_>) {
         let GatherPart {
             first,
+            sum_force,
+            sum_torque,
             force,
             torque,
             velocity,
             spin,
             wall_shear,
         } = part;
+        self.add_cross(first, sum_force, sum_torque);
         let n_walls = self.n_walls;
         for k in 0..force.len() {
             let slot = first + k;
-            let (mut f, mut t) = self.pair_sums(slot);
+            let (mut f, mut t) = (sum_force[k], sum_torque[k]);
             let (pos, r) = (self.position[slot], self.radius[slot]);
             let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
             let (v, w) = (velocity[k], spin[k]);
@@ -1206,18 +1218,18 @@ impl Gather<'_> {
         }
     }
 
-    /// Gravity plus the pair forces of sphere `slot` (own block, then its cross slots in pair
-    /// order) (N), and its pair torques (N m).
+    /// Adds the cross lists to the pair sums of the spheres from slot `first` on, completing
+    /// them: gravity plus all pair forces (N), and all pair torques (N m), of each sphere.
     #[inline(always)]
-    fn pair_sums(&self, slot: usize) -> ([f64; 3], [f64; 3]) {
-        let (mut f, mut t) = (self.sum_force[slot], self.sum_torque[slot]);
-        let range = self.cross_start[slot] as usize..self.cross_start[slot + 1] as usize;
-        for &c in &self.cross_entries[range] {
-            let cross = &self.cross[c as usize];
-            f = add(f, cross.force);
-            t = add(t, cross.torque);
-        }
-        (f, t)
+    fn add_cross(&self, first: usize, sum_force: &mut [[f64; 3]], sum_torque: &mut [[f64; 3]]) {
+        pairs::add_cross(
+            self.cross,
+            self.cross_start,
+            self.cross_len,
+            first,
+            sum_force,
+            sum_torque,
+        );
     }
 
     /// Contact of one sphere with one wall, added to its force `f` and torque `t`.

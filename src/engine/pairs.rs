@@ -4,9 +4,10 @@
 //! Slots (in cell order, see [`super::neighbor::spatial_order`]) are cut into blocks of
 //! [`BLOCK`] consecutive slots. Block b owns the pairs whose first sphere `i` lies in b and
 //! works through them in pair order, adding each pair force to the sums of its own spheres. The
-//! force on a second sphere `j` in a later block (a *cross* pair) goes to a cross slot instead;
-//! the gather pass adds a sphere's cross slots, in pair order, after its own block's sum. The
-//! blocks are the same on any number of threads, and so are the sums, bit for bit.
+//! force on a second sphere `j` in a later block (a *cross* pair) goes to the block's cross
+//! list instead, one entry per touching cross pair in pair order; the gather pass adds the cross
+//! lists, block by block and in pair order, to the sums of their spheres after the own blocks'
+//! sums. The blocks are the same on any number of threads, and so are the sums, bit for bit.
 //!
 //! Within a block the touching pairs are collected first and then evaluated [`LANES`] at a time
 //! by [`kernel`], which mirrors [`super::forces::sphere_sphere`] and
@@ -29,32 +30,39 @@ pub const BLOCK: usize = 256;
 /// Candidate pairs scanned before a kernel run.
 const HITS: usize = 256;
 
-/// Marks a touching pair whose second sphere is in the same block.
-const OWN: u32 = u32::MAX;
+/// How far a block has filled its cross lists: entries for spheres before `part_end` (the
+/// end of the block's part of the slots, see [`Layout::cuts`]) from the front of its room,
+/// the others from the back.
+struct CrossFill {
+    part_end: usize,
+    local: usize,
+    remote: usize,
+}
 
-/// The force and torque a cross pair exerts on its second sphere.
+/// The force and torque a touching cross pair exerts on its second sphere.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Cross {
+    /// Slot of the second sphere.
+    pub sphere: u32,
     /// Force on sphere `j` (N).
     pub force: [f64; 3],
     /// Torque on sphere `j` (N m).
     pub torque: [f64; 3],
 }
 
-/// Where each block's pairs and cross slots are, and each sphere's cross slots; derived from
-/// the pair list at every rebuild.
+/// Where each block's pairs and room for its cross list are; derived from the pair list at
+/// every rebuild.
 #[derive(Debug, Default)]
 pub struct Layout {
     /// The pair-list rebuild count and sizes this layout was made for.
     made_for: Option<(u64, usize, usize)>,
+    /// One more than the largest sphere slot in the pair list (0 for none).
+    slots_below: usize,
     /// Block b's pairs are `pairs[pair_start[b]..pair_start[b + 1]]`.
     pair_start: Vec<u32>,
-    /// Block b's cross slots are `cross_start[b]..cross_start[b + 1]`, in pair order.
-    cross_start: Vec<u32>,
-    /// Sphere s's cross slots are `entries[entry_start[s]..entry_start[s + 1]]`, in pair order.
-    pub entry_start: Vec<u32>,
-    /// See `entry_start`.
-    pub entries: Vec<u32>,
+    /// Block b's cross list has room `cross_start[b]..cross_start[b + 1]` (one entry per
+    /// candidate cross pair; the touching ones fill it from the start).
+    pub cross_start: Vec<u32>,
     /// Work of each block in the last pair pass (candidates + 4 x touching pairs), for
     /// [`Layout::cuts`].
     cost: Vec<AtomicU32>,
@@ -93,10 +101,9 @@ impl Clone for Layout {
     fn clone(&self) -> Self {
         Layout {
             made_for: self.made_for,
+            slots_below: self.slots_below,
             pair_start: self.pair_start.clone(),
             cross_start: self.cross_start.clone(),
-            entry_start: self.entry_start.clone(),
-            entries: self.entries.clone(),
             cost: copy(&self.cost),
             gather_cost: copy(&self.gather_cost),
         }
@@ -104,7 +111,7 @@ impl Clone for Layout {
 }
 
 impl Layout {
-    /// Number of cross slots.
+    /// Room of all cross lists (candidate cross pairs).
     pub fn cross_count(&self) -> usize {
         self.cross_start.last().copied().unwrap_or(0) as usize
     }
@@ -144,8 +151,6 @@ impl Layout {
         let blocks = n.div_ceil(BLOCK);
         self.pair_start.clear();
         self.cross_start.clear();
-        self.entry_start.clear();
-        self.entry_start.resize(n + 1, 0);
         let mut next = 0usize;
         let mut cross = 0u32;
         for b in 0..blocks {
@@ -153,35 +158,22 @@ impl Layout {
             self.cross_start.push(cross);
             let hi = ((b + 1) * BLOCK) as u32;
             while next < pairs.len() && pairs[next].i < hi {
-                if pairs[next].j >= hi {
-                    self.entry_start[pairs[next].j as usize + 1] += 1;
-                    cross += 1;
-                }
+                cross += (pairs[next].j >= hi) as u32;
                 next += 1;
             }
         }
         self.pair_start.push(next as u32);
         self.cross_start.push(cross);
+        self.slots_below = pairs
+            .iter()
+            .map(|p| p.i.max(p.j) as usize + 1)
+            .max()
+            .unwrap_or(0);
         self.cost = (0..blocks)
             .map(|b| AtomicU32::new(self.pair_start[b + 1] - self.pair_start[b]))
             .collect();
         if self.gather_cost.len() != blocks {
             self.gather_cost = (0..blocks).map(|_| AtomicU32::new(BLOCK as u32)).collect();
-        }
-        for s in 0..n {
-            self.entry_start[s + 1] += self.entry_start[s];
-        }
-        self.entries.clear();
-        self.entries.resize(cross as usize, 0);
-        let mut fill = self.entry_start.clone();
-        let mut slot = 0u32;
-        for p in pairs {
-            if p.j as usize / BLOCK != p.i as usize / BLOCK {
-                let f = &mut fill[p.j as usize];
-                self.entries[*f as usize] = slot;
-                *f += 1;
-                slot += 1;
-            }
         }
         self.made_for = Some(key);
     }
@@ -215,8 +207,12 @@ pub struct PairPass<'a> {
 pub struct PairSums<'a> {
     /// Stored tangential spring of each pair (N); zeroed for pairs not touching.
     pub shear: &'a mut [[f64; 3]],
-    /// Cross slots (see the module doc).
+    /// Cross lists (see the module doc), room [`Layout::cross_start`].
     pub cross: &'a mut [Cross],
+    /// Per block, the lengths of its two cross lists: entries for spheres of the block's own
+    /// part of the slots (filled from the front of its room), and for those of later parts
+    /// (filled from the back).
+    pub cross_len: &'a mut [[u32; 2]],
     /// Per sphere: gravity plus the forces of its own block's pairs (N).
     pub force: &'a mut [[f64; 3]],
     /// Per sphere: the torques of its own block's pairs (N m).
@@ -224,163 +220,150 @@ pub struct PairSums<'a> {
 }
 
 impl<'a> PairSums<'a> {
-    /// Splits the outputs at the block boundaries `cuts` (see [`Layout::cuts`]).
-    pub fn split(self, layout: &Layout, cuts: &[usize]) -> Vec<PairSums<'a>> {
-        let mut parts = Vec::with_capacity(cuts.len());
-        let mut rest = self;
-        for w in cuts.windows(2) {
-            let (a, b) = (w[0], w[1]);
-            let pairs = (layout.pair_start[b] - layout.pair_start[a]) as usize;
-            let cross = (layout.cross_start[b] - layout.cross_start[a]) as usize;
-            let spheres = ((b - a) * BLOCK).min(rest.force.len());
-            let (shear, shear_rest) = rest.shear.split_at_mut(pairs);
-            let (cross, cross_rest) = rest.cross.split_at_mut(cross);
-            let (force, force_rest) = rest.force.split_at_mut(spheres);
-            let (torque, torque_rest) = rest.torque.split_at_mut(spheres);
-            parts.push(PairSums {
+    /// Splits off the outputs of blocks `a..b`, where `self` holds those of blocks `a..`.
+    fn split_front(self, layout: &Layout, a: usize, b: usize) -> (PairSums<'a>, PairSums<'a>) {
+        let pairs = (layout.pair_start[b] - layout.pair_start[a]) as usize;
+        let cross = (layout.cross_start[b] - layout.cross_start[a]) as usize;
+        let spheres = ((b - a) * BLOCK).min(self.force.len());
+        let (shear, shear_rest) = self.shear.split_at_mut(pairs);
+        let (cross, cross_rest) = self.cross.split_at_mut(cross);
+        let (cross_len, cross_len_rest) = self.cross_len.split_at_mut(b - a);
+        let (force, force_rest) = self.force.split_at_mut(spheres);
+        let (torque, torque_rest) = self.torque.split_at_mut(spheres);
+        (
+            PairSums {
                 shear,
                 cross,
+                cross_len,
                 force,
                 torque,
-            });
-            rest = PairSums {
+            },
+            PairSums {
                 shear: shear_rest,
                 cross: cross_rest,
+                cross_len: cross_len_rest,
                 force: force_rest,
                 torque: torque_rest,
-            };
-        }
-        parts
+            },
+        )
     }
 }
 
 impl PairPass<'_> {
-    /// Runs all blocks: on one thread when `cuts` has a single part, else part t of `cuts`
-    /// (see [`Layout::cuts`]) on thread t of the current rayon pool.
+    /// Runs all blocks: on the calling thread when `cuts` has a single part, else part t of
+    /// `cuts` (see [`Layout::cuts`]) on thread t (see [`super::broadcast_parts`]).
     pub fn run(&self, out: PairSums<'_>, cuts: &[usize]) {
         let blocks = self.layout.blocks();
         if blocks == 0 {
             return;
         }
         let simd = simd_available();
+        let n = out.force.len();
+        // the precondition of `scan`
+        assert!(
+            self.layout.slots_below <= self.position.len().min(self.radius.len()),
+            "pair list refers to sphere slot {} of {}",
+            self.layout.slots_below,
+            self.position.len()
+        );
         if cuts.len() <= 2 {
-            self.run_blocks(0..blocks, out, false, simd);
+            self.run_part(0..blocks, out, n, simd);
             return;
         }
-        let parts: Vec<_> = out
-            .split(self.layout, cuts)
-            .into_iter()
-            .zip(cuts.windows(2))
-            .map(|(out, w)| (w[0]..w[1], out))
-            .collect();
+        let mut parts = Vec::with_capacity(cuts.len());
+        let mut rest = out;
+        for w in cuts.windows(2) {
+            let (part, r) = rest.split_front(self.layout, w[0], w[1]);
+            rest = r;
+            parts.push((w[0]..w[1], part));
+        }
         super::broadcast_parts(parts, |(range, out)| {
-            if !range.is_empty() {
-                self.run_blocks(range, out, false, simd);
-            }
+            let part_end = (range.end * BLOCK).min(n);
+            self.run_part(range, out, part_end, simd);
         });
     }
 
-    /// Splits the outputs at the middle block and recurses (rayon::join when `parallel`).
-    fn run_blocks(&self, blocks: Range<usize>, out: PairSums<'_>, parallel: bool, simd: bool) {
-        if blocks.len() == 1 {
-            let b = blocks.start;
+    /// Blocks `blocks`, one after the other, of the part of the slots that ends at `part_end`.
+    fn run_part(&self, blocks: Range<usize>, out: PairSums<'_>, part_end: usize, simd: bool) {
+        let mut rest = out;
+        for b in blocks {
+            let (one, r) = rest.split_front(self.layout, b, b + 1);
+            rest = r;
             if simd {
                 // SAFETY: `simd` is true only when the CPU reports AVX2.
                 #[cfg(target_arch = "x86_64")]
                 unsafe {
-                    self.block_avx2(b, out)
+                    self.block_avx2(b, one, part_end)
                 }
             } else {
-                self.block::<Portable>(b, out);
+                self.block::<Portable>(b, one, part_end);
             }
-            return;
-        }
-        let mid = blocks.start + blocks.len() / 2;
-        let l = self.layout;
-        let at = |v: &[u32]| (v[mid] - v[blocks.start]) as usize;
-        let (shear_a, shear_b) = out.shear.split_at_mut(at(&l.pair_start));
-        let (cross_a, cross_b) = out.cross.split_at_mut(at(&l.cross_start));
-        let spheres = ((mid - blocks.start) * BLOCK).min(out.force.len());
-        let (force_a, force_b) = out.force.split_at_mut(spheres);
-        let (torque_a, torque_b) = out.torque.split_at_mut(spheres);
-        let a = PairSums {
-            shear: shear_a,
-            cross: cross_a,
-            force: force_a,
-            torque: torque_a,
-        };
-        let b = PairSums {
-            shear: shear_b,
-            cross: cross_b,
-            force: force_b,
-            torque: torque_b,
-        };
-        if parallel {
-            rayon::join(
-                || self.run_blocks(blocks.start..mid, a, parallel, simd),
-                || self.run_blocks(mid..blocks.end, b, parallel, simd),
-            );
-        } else {
-            self.run_blocks(blocks.start..mid, a, parallel, simd);
-            self.run_blocks(mid..blocks.end, b, parallel, simd);
         }
     }
 
     /// [`PairPass::block`] with AVX lanes, compiled for AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn block_avx2(&self, b: usize, out: PairSums<'_>) {
-        self.block::<Avx>(b, out)
+    unsafe fn block_avx2(&self, b: usize, out: PairSums<'_>, part_end: usize) {
+        self.block::<Avx>(b, out, part_end)
     }
 
-    /// The pairs of block `b`; `out` holds the block's pairs, cross slots and spheres.
+    /// The pairs of block `b`, of the part of the slots ending at `part_end`; `out` holds the
+    /// block's pairs, cross lists and spheres.
     #[inline(always)]
-    fn block<T: Lanes>(&self, b: usize, mut out: PairSums<'_>) {
+    fn block<T: Lanes>(&self, b: usize, mut out: PairSums<'_>, part_end: usize) {
         let lo = b * BLOCK;
-        let hi = (lo + BLOCK) as u32;
         let first_pair = self.layout.pair_start[b] as usize;
         let pairs = &self.pairs[first_pair..first_pair + out.shear.len()];
         for (k, f) in out.force.iter_mut().enumerate() {
             *f = gravity_force(self.gravity, self.mass[lo + k]);
         }
         out.torque.fill([0.0; 3]);
-        // slots of cross pairs not touching stay zero
-        out.cross.fill(Cross::default());
-        let mut hits = [(0u32, OWN); HITS];
-        let mut cross = 0u32;
+        let mut hits = [0u32; HITS];
+        let mut opened = [0u32; HITS];
+        let mut cross = CrossFill {
+            part_end,
+            local: 0,
+            remote: 0,
+        };
         let mut work = 0u32;
         for first in (0..pairs.len()).step_by(HITS) {
             let end = (first + HITS).min(pairs.len());
-            let count = scan(
-                &pairs[first..end],
-                first as u32,
-                self.position,
-                self.radius,
-                &mut out.shear[first..end],
-                hi,
-                &mut cross,
-                &mut hits,
-            );
-            self.flush::<T>(&hits[..count], lo, pairs, &mut out);
+            // SAFETY: `run` checked the pair indices against the sphere arrays.
+            let count = unsafe {
+                scan(
+                    &pairs[first..end],
+                    first as u32,
+                    self.position,
+                    self.radius,
+                    &mut out.shear[first..end],
+                    &mut hits,
+                    &mut opened,
+                )
+            };
+            self.flush::<T>(&hits[..count], lo, pairs, &mut out, &mut cross);
             work += (end - first + 4 * count) as u32;
         }
+        out.cross_len[0] = [cross.local as u32, cross.remote as u32];
         self.layout.cost[b].store(work, Ordering::Relaxed);
     }
 
-    /// Evaluates the touching pairs `hits` (local pair index, cross slot or [`OWN`]) of the
-    /// block starting at slot `lo`, [`LANES`] at a time, and adds their forces in pair order.
+    /// Evaluates the touching pairs `hits` (local pair indices) of the block starting at slot
+    /// `lo`, [`LANES`] at a time, and adds their forces in pair order; cross pairs go to the
+    /// cross lists that `cross` fills.
     #[inline(always)]
     fn flush<T: Lanes>(
         &self,
-        hits: &[(u32, u32)],
+        hits: &[u32],
         lo: usize,
         pairs: &[Pair],
         out: &mut PairSums<'_>,
+        cross: &mut CrossFill,
     ) {
         for batch in hits.chunks(LANES) {
             // spare lanes repeat the first contact; their results are dropped
             let k: [usize; LANES] =
-                std::array::from_fn(|l| batch[if l < batch.len() { l } else { 0 }].0 as usize);
+                std::array::from_fn(|l| batch[if l < batch.len() { l } else { 0 }] as usize);
             let i: [usize; LANES] = std::array::from_fn(|l| pairs[k[l]].i as usize);
             let j: [usize; LANES] = std::array::from_fn(|l| pairs[k[l]].j as usize);
             let at = |v: &[[f64; 3]], slots: &[usize; LANES]| {
@@ -402,21 +385,32 @@ impl PairPass<'_> {
             let torque_i = result.torque_i.scatter();
             let torque_j = result.torque_j.scatter();
             let shear = result.shear.scatter();
-            for (l, &(k, cross)) in batch.iter().enumerate() {
+            let hi = lo + BLOCK;
+            for (l, &k) in batch.iter().enumerate() {
                 let k = k as usize;
                 let (i, j) = (pairs[k].i as usize - lo, pairs[k].j as usize);
                 out.shear[k] = shear[l];
                 out.force[i] = add(out.force[i], force[l]);
                 out.torque[i] = add(out.torque[i], torque_i[l]);
-                if cross == OWN {
+                if j < hi {
                     let j = j - lo;
                     out.force[j] = sub(out.force[j], force[l]);
                     out.torque[j] = add(out.torque[j], torque_j[l]);
                 } else {
-                    out.cross[cross as usize] = Cross {
+                    let entry = Cross {
+                        sphere: j as u32,
                         force: force[l].map(|x| -x),
                         torque: torque_j[l],
                     };
+                    // local entries from the front, remote ones from the back
+                    let at = if j < cross.part_end {
+                        cross.local += 1;
+                        cross.local - 1
+                    } else {
+                        cross.remote += 1;
+                        out.cross.len() - cross.remote
+                    };
+                    out.cross[at] = entry;
                 }
             }
         }
@@ -425,37 +419,46 @@ impl PairPass<'_> {
 
 /// Scans candidate pairs `pairs` (local indices from `first`): writes every candidate to
 /// `hits` and returns how many touch (those come first, in order); zeroes the spring of each
-/// pair not touching; counts cross pairs (second sphere at slot `hi` or above) in `cross`.
-#[allow(clippy::too_many_arguments)]
-#[inline(never)]
-fn scan(
+/// pair not touching (`opened` is scratch space).
+///
+/// # Safety
+/// Every sphere index of `pairs` must be below `position.len()` and `radius.len()` (checked
+/// once per pass by [`PairPass::run`]): the loop reads them unchecked.
+#[inline(always)]
+unsafe fn scan(
     pairs: &[Pair],
     first: u32,
     position: &[[f64; 3]],
     radius: &[f64],
     shear: &mut [[f64; 3]],
-    hi: u32,
-    cross: &mut u32,
-    hits: &mut [(u32, u32); HITS],
+    hits: &mut [u32; HITS],
+    opened: &mut [u32; HITS],
 ) -> usize {
     let mut count = 0;
-    let mut next_cross = *cross;
     let shear = &mut shear[..pairs.len()];
     // pairs that stopped touching but still hold a spring (rare): reset after the loop, so
     // that the loop itself stores nothing per pair but its `hits` entry
-    let mut opened = [0u32; HITS];
     let mut n_opened = 0;
     for (k, pair) in pairs.iter().enumerate() {
         let (i, j) = (pair.i as usize, pair.j as usize);
-        let d = sub(position[j], position[i]);
-        let reach = radius[i] + radius[j];
+        debug_assert!(i < position.len() && j < position.len() && j < radius.len());
+        // SAFETY: see the function's contract.
+        let (xi, xj, ri, rj) = unsafe {
+            (
+                *position.get_unchecked(i),
+                *position.get_unchecked(j),
+                *radius.get_unchecked(i),
+                *radius.get_unchecked(j),
+            )
+        };
+        let d = sub(xj, xi);
+        let reach = ri + rj;
         let touching = dot(d, d) < reach * reach;
-        let is_cross = pair.j >= hi;
-        hits[count & (HITS - 1)] = (first + k as u32, if is_cross { next_cross } else { OWN });
+        hits[count & (HITS - 1)] = first + k as u32;
         count += touching as usize;
-        next_cross += is_cross as u32;
+        // any bit set: a spring to forget (a spring of signed zeros is reset to +0 as well)
         let s = shear[k];
-        let held = (s[0] != 0.0) | (s[1] != 0.0) | (s[2] != 0.0);
+        let held = (s[0].to_bits() | s[1].to_bits() | s[2].to_bits()) != 0;
         opened[n_opened & (HITS - 1)] = k as u32;
         n_opened += (!touching & held) as usize;
     }
@@ -463,8 +466,46 @@ fn scan(
     for &k in &opened[..n_opened] {
         shear[k as usize] = [0.0; 3];
     }
-    *cross = next_cross;
     count
+}
+
+/// Adds the cross lists `cross` (room `cross_start` per block, lengths `cross_len`) to the
+/// sums `force` (N) and `torque` (N m) of the part of the slots from `first` on that they
+/// hold, block by block and in pair order: the local lists of the part's own blocks and the
+/// remote lists (read back to front) of earlier blocks. The parts must be those the pair
+/// pass ran with.
+pub fn add_cross(
+    cross: &[Cross],
+    cross_start: &[u32],
+    cross_len: &[[u32; 2]],
+    first: usize,
+    force: &mut [[f64; 3]],
+    torque: &mut [[f64; 3]],
+) {
+    let end = first + force.len();
+    let blocks = end.div_ceil(BLOCK).min(cross_len.len());
+    for b in 0..blocks {
+        let [local, remote] = cross_len[b].map(|c| c as usize);
+        let entries = if b * BLOCK >= first {
+            let start = cross_start[b] as usize;
+            &cross[start..start + local]
+        } else {
+            let end = cross_start[b + 1] as usize;
+            &cross[end - remote..end]
+        };
+        let mut add_entry = |c: &Cross| {
+            let s = (c.sphere as usize).wrapping_sub(first);
+            if s < force.len() {
+                force[s] = add(force[s], c.force);
+                torque[s] = add(torque[s], c.torque);
+            }
+        };
+        if b * BLOCK >= first {
+            entries.iter().for_each(&mut add_entry);
+        } else {
+            entries.iter().rev().for_each(&mut add_entry);
+        }
+    }
 }
 
 /// Gravity force m g of a sphere (N), with -0.0 components made +0.0 so that every sum starts
@@ -751,21 +792,29 @@ mod tests {
         for cuts in [vec![0, layout.blocks()], layout.cuts(2)] {
             let mut shear = nl.shear.clone();
             let mut cross = vec![Cross::default(); layout.cross_count()];
+            let mut cross_len = vec![[0; 2]; layout.blocks()];
             let mut force = vec![[0.0; 3]; n];
             let mut torque = vec![[0.0; 3]; n];
             let out = PairSums {
                 shear: &mut shear,
                 cross: &mut cross,
+                cross_len: &mut cross_len,
                 force: &mut force,
                 torque: &mut torque,
             };
             pass.run(out, &cuts);
+            let touching_cross: u32 = cross_len.iter().flatten().sum();
+            assert!(touching_cross > 100, "{cross_len:?} touching cross pairs");
+            // in the parts of the pass, as the threads would add them
+            let mut rest = (&mut force[..], &mut torque[..]);
+            for w in cuts.windows(2) {
+                let len = ((w[1] - w[0]) * BLOCK).min(rest.0.len());
+                let (f, f_rest) = rest.0.split_at_mut(len);
+                let (t, t_rest) = rest.1.split_at_mut(len);
+                add_cross(&cross, &layout.cross_start, &cross_len, w[0] * BLOCK, f, t);
+                rest = (f_rest, t_rest);
+            }
             for s in 0..n {
-                let range = layout.entry_start[s] as usize..layout.entry_start[s + 1] as usize;
-                for &c in &layout.entries[range] {
-                    force[s] = add(force[s], cross[c as usize].force);
-                    torque[s] = add(torque[s], cross[c as usize].torque);
-                }
                 // the same terms in another order: equal to round-off
                 for a in 0..3 {
                     let scale_f = 1e-12 * (1.0 + want_f[s][a].abs());
