@@ -164,6 +164,9 @@ pub struct Simulation {
     /// Set by the kick/drift pass when the list must be rebuilt.
     #[serde(skip)]
     rebuild_due: bool,
+    /// Set when the last pass already did the next step's kick and drift.
+    #[serde(skip)]
+    drifted: bool,
     /// Time spent per pass.
     #[serde(skip)]
     pub timings: PassTimes,
@@ -214,6 +217,7 @@ impl Simulation {
             near_for: None,
             mass: Vec::new(),
             rebuild_due: false,
+            drifted: false,
             timings: PassTimes::default(),
         })
     }
@@ -231,8 +235,8 @@ impl Simulation {
     /// Advances `n` steps (see [`Simulation::team_size`] for the threads used).
     pub fn run_steps(&mut self, n: u64) -> Result<()> {
         team::with_team(self.team_size(), || {
-            for _ in 0..n {
-                self.step()?;
+            for k in 0..n {
+                self.advance(k + 1 < n)?;
             }
             Ok(())
         })
@@ -242,8 +246,11 @@ impl Simulation {
     /// [`Simulation::team_size`] for the threads used.
     pub fn run_until(&mut self, t_end: f64) -> Result<()> {
         team::with_team(self.team_size(), || {
-            while self.time + 0.5 * self.settings.time_step < t_end {
-                self.step()?;
+            let dt = self.settings.time_step;
+            while self.time + 0.5 * dt < t_end {
+                // the same sum as the loop condition after this step
+                let another = (self.time + dt) + 0.5 * dt < t_end;
+                self.advance(another)?;
             }
             Ok(())
         })
@@ -266,12 +273,20 @@ impl Simulation {
 
     /// Advances one time step.
     pub fn step(&mut self) -> Result<()> {
+        self.advance(false)
+    }
+
+    /// Advances one time step; when `another` follows at once, the first half of that next
+    /// step (kick and drift) is done in this step's last pass, sphere by sphere, saving a
+    /// pass over the spheres (the same operations in the same order: results are the same
+    /// bits). Not across a health check, so that the check sees the end of this step.
+    fn advance(&mut self, another: bool) -> Result<()> {
         let dt = self.settings.time_step;
         // the first step builds the list and the initial forces; a simulation restored from a
         // checkpoint has both and continues bit-identically
         if self.neighbors.rebuilds == 0 {
             self.rebuild();
-            self.compute_forces(false);
+            self.compute_forces(false, false);
             if self.energy_ceiling.is_none() {
                 self.energy_ceiling = Some(self.energy_bound());
             }
@@ -282,9 +297,11 @@ impl Simulation {
             self.mass
                 .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
         }
-        let clock = std::time::Instant::now();
-        self.kick_drift(dt);
-        self.timings.drift += clock.elapsed().as_secs_f64();
+        if !self.drifted {
+            let clock = std::time::Instant::now();
+            self.kick_drift();
+            self.timings.drift += clock.elapsed().as_secs_f64();
+        }
         for w in &mut self.walls {
             w.advance(dt);
         }
@@ -293,7 +310,8 @@ impl Simulation {
             self.rebuild();
             self.timings.rebuild += clock.elapsed().as_secs_f64();
         }
-        self.compute_forces(true);
+        let checked_next = (self.steps + 1) % self.settings.check_every == 0;
+        self.compute_forces(true, another && !checked_next);
         self.time += dt;
         self.steps += 1;
         self.particle_steps += self.particles.len() as u64;
@@ -407,8 +425,10 @@ impl Simulation {
     }
 
     /// The pair pass (blocks and cross lists, see [`pairs`]), then per sphere its cross-list
-    /// entries, walls and the second half kick (none when `kick` is false: the initial forces).
-    fn compute_forces(&mut self, kick: bool) {
+    /// entries, walls and the second half kick (none when `kick` is false: the initial forces),
+    /// and when `drift_next` is set, the kick and drift of the next step (see
+    /// [`Simulation::kick_drift`]).
+    fn compute_forces(&mut self, kick: bool, drift_next: bool) {
         let walls_changed = match &self.near_for {
             Some(keys) => {
                 keys.len() != self.walls.len()
@@ -484,6 +504,11 @@ impl Simulation {
                 floor: if wall.active { 0.0 } else { f64::INFINITY },
                 wall: w,
             }));
+        let reference = &self.neighbors.reference;
+        let skin = self.neighbors.skin;
+        let next = drift_next.then(|| DriftSettings::new(&self.settings, skin, reference, n));
+        // a stale list is rebuilt anyway
+        let stale = drift_next && reference.len() != n;
         let ctx = Gather {
             walls: &self.walls,
             planes: &self.planes,
@@ -493,27 +518,29 @@ impl Simulation {
             cross_len: &self.cross_len,
             gather_cost: &self.layout.gather_cost,
             contact: &self.contact,
-            position,
             radius,
             inv_mass,
             inv_inertia,
             half: if kick { 0.5 * dt } else { 0.0 },
             dt,
             n_walls,
+            next,
         };
-        if !parallel {
+        let due = if !parallel {
             ctx.chunk(GatherPart {
                 first: 0,
                 sum_force: &mut self.sum_force,
                 sum_torque: &mut self.sum_torque,
+                position,
                 force,
                 torque,
                 velocity,
                 spin,
                 wall_shear: &mut self.wall_shear,
-            });
+            })
         } else {
             let cuts = &self.slot_cuts;
+            let mut position = split_at_cuts(position, cuts, 1).into_iter();
             let mut force = split_at_cuts(force, cuts, 1).into_iter();
             let mut torque = split_at_cuts(torque, cuts, 1).into_iter();
             let mut velocity = split_at_cuts(velocity, cuts, 1).into_iter();
@@ -528,6 +555,7 @@ impl Simulation {
                         first,
                         sum_force: sum_force.next()?,
                         sum_torque: sum_torque.next()?,
+                        position: position.next()?,
                         force: force.next()?,
                         torque: torque.next()?,
                         velocity: velocity.next()?,
@@ -536,8 +564,16 @@ impl Simulation {
                     })
                 })
                 .collect();
-            broadcast_parts(parts, |part| ctx.chunk(part));
-        }
+            let due = std::sync::atomic::AtomicBool::new(false);
+            broadcast_parts(parts, |part| {
+                if ctx.chunk(part) {
+                    due.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            });
+            due.into_inner()
+        };
+        self.rebuild_due |= due | stale;
+        self.drifted = drift_next;
         self.timings.gather += clock.elapsed().as_secs_f64();
     }
 
@@ -551,27 +587,20 @@ impl Simulation {
     ///
     /// Also decides whether the list must be rebuilt (some sphere moved more than half the skin
     /// or left the keep region): an OR over spheres, so independent of the thread count.
-    fn kick_drift(&mut self, dt: f64) {
+    fn kick_drift(&mut self) {
         let threads = self.team_size();
         let p = &mut self.particles;
         let reference = &self.neighbors.reference;
         if reference.len() != p.len() {
             self.rebuild_due = true;
         }
+        let next = DriftSettings::new(&self.settings, self.neighbors.skin, reference, p.len());
         let ctx = Drift {
-            half: 0.5 * dt,
-            dt,
+            next,
             force: &p.force,
             torque: &p.torque,
             inv_mass: &p.inv_mass,
             inv_inertia: &p.inv_inertia,
-            reference: if reference.len() == p.position.len() {
-                reference
-            } else {
-                &[]
-            },
-            limit: 0.25 * self.neighbors.skin * self.neighbors.skin,
-            keep: self.settings.keep_region,
         };
         let due = if threads == 1 {
             ctx.chunk(0, &mut p.position, &mut p.velocity, &mut p.spin)
@@ -826,18 +855,80 @@ fn wall_contact(
     sphere_wall(position, radius, velocity, spin, q, wall.velocity)
 }
 
-/// Inputs of the kick/drift pass.
-struct Drift<'a> {
+/// Step, rebuild threshold and keep region of the kick and drift (see
+/// [`Simulation::kick_drift`]).
+#[derive(Clone, Copy)]
+struct DriftSettings<'a> {
     half: f64,
     dt: f64,
+    /// Centres at the last rebuild, empty when the list is stale anyway.
+    reference: &'a [[f64; 3]],
+    /// Square of the displacement that makes a rebuild due (m^2).
+    limit: f64,
+    keep: Option<[[f64; 3]; 2]>,
+}
+
+impl<'a> DriftSettings<'a> {
+    /// The settings of `settings` with Verlet skin `skin` (m) and the centres at the last
+    /// rebuild `reference` (used only if it has `n` entries).
+    fn new(settings: &EngineSettings, skin: f64, reference: &'a [[f64; 3]], n: usize) -> Self {
+        let dt = settings.time_step;
+        DriftSettings {
+            half: 0.5 * dt,
+            dt,
+            reference: if reference.len() == n { reference } else { &[] },
+            limit: 0.25 * skin * skin,
+            keep: settings.keep_region,
+        }
+    }
+
+    /// Kick and drift of one sphere: centre `x`, velocity `v` and spin `w` with its force `f`
+    /// (N) and torque `t` (N m); `inv_mass` (1/kg), `inv_inertia` (1/(kg m^2)).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn sphere(
+        &self,
+        x: &mut [f64; 3],
+        v: &mut [f64; 3],
+        w: &mut [f64; 3],
+        f: [f64; 3],
+        t: [f64; 3],
+        inv_mass: f64,
+        inv_inertia: f64,
+    ) {
+        let kick = scale(f, self.half * inv_mass);
+        let spin_kick = scale(t, self.half * inv_inertia);
+        *x = add(*x, scale(add(*v, kick), self.dt));
+        *v = add(*v, scale(kick, 2.0));
+        *w = add(*w, scale(spin_kick, 2.0));
+    }
+
+    /// True if the sphere in `slot`, now at `x`, makes a rebuild due: it moved more than half
+    /// the skin since the last rebuild (or its centre is not a number) or left the keep region.
+    #[inline(always)]
+    fn rebuild_due(&self, slot: usize, x: [f64; 3]) -> bool {
+        let mut due = false;
+        if let Some(r) = self.reference.get(slot) {
+            let d = sub(x, *r);
+            let d2 = dot(d, d);
+            due |= (d2 > self.limit) | d2.is_nan();
+        }
+        if let Some([lo, hi]) = self.keep {
+            for a in 0..3 {
+                due |= !(x[a] >= lo[a] && x[a] <= hi[a]);
+            }
+        }
+        due
+    }
+}
+
+/// Inputs of the kick/drift pass.
+struct Drift<'a> {
+    next: DriftSettings<'a>,
     force: &'a [[f64; 3]],
     torque: &'a [[f64; 3]],
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
-    /// Centres at the last rebuild, empty when the list is stale anyway.
-    reference: &'a [[f64; 3]],
-    limit: f64,
-    keep: Option<[[f64; 3]; 2]>,
 }
 
 impl Drift<'_> {
@@ -856,29 +947,19 @@ impl Drift<'_> {
         let torque = &self.torque[first..first + n];
         let inv_mass = &self.inv_mass[first..first + n];
         let inv_inertia = &self.inv_inertia[first..first + n];
-        let (dt, half) = (self.dt, self.half);
-        for k in 0..n {
-            let kick = scale(force[k], half * inv_mass[k]);
-            let spin_kick = scale(torque[k], half * inv_inertia[k]);
-            x[k] = add(x[k], scale(add(v[k], kick), dt));
-            v[k] = add(v[k], scale(kick, 2.0));
-            w[k] = add(w[k], scale(spin_kick, 2.0));
-        }
         let mut due = false;
-        if self.reference.len() >= first + n {
-            let reference = &self.reference[first..first + n];
-            for k in 0..n {
-                let d = sub(x[k], reference[k]);
-                let d2 = dot(d, d);
-                due |= (d2 > self.limit) | d2.is_nan();
-            }
-        }
-        if let Some([lo, hi]) = self.keep {
-            for p in x.iter() {
-                for a in 0..3 {
-                    due |= !(p[a] >= lo[a] && p[a] <= hi[a]);
-                }
-            }
+        for k in 0..n {
+            let s = &self.next;
+            s.sphere(
+                &mut x[k],
+                &mut v[k],
+                &mut w[k],
+                force[k],
+                torque[k],
+                inv_mass[k],
+                inv_inertia[k],
+            );
+            due |= s.rebuild_due(first + k, x[k]);
         }
         due
     }
@@ -928,13 +1009,14 @@ struct Gather<'a> {
     /// Per block, the work of the last gather, for balancing threads.
     gather_cost: &'a [std::sync::atomic::AtomicU32],
     contact: &'a ContactTable,
-    position: &'a [[f64; 3]],
     radius: &'a [f64],
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
     half: f64,
     dt: f64,
     n_walls: usize,
+    /// Set when the pass also does the next step's kick and drift.
+    next: Option<DriftSettings<'a>>,
 }
 
 /// Sphere-wall contacts collected before a kernel run.
@@ -949,6 +1031,13 @@ struct WallHit {
     point: [f64; 3],
 }
 
+/// Centres (m), velocities (m/s) and spins (rad/s) of the spheres of a gather chunk.
+struct Spheres<'s> {
+    position: &'s [[f64; 3]],
+    velocity: &'s [[f64; 3]],
+    spin: &'s [[f64; 3]],
+}
+
 /// Force, torque (on the sphere) and updated spring of a [`WallHit`].
 #[derive(Debug, Clone, Copy, Default)]
 struct WallOut {
@@ -960,11 +1049,13 @@ struct WallOut {
 /// The spheres from slot `first` on that one call of the gather pass updates: their pair sums
 /// (gravity plus own-block pair forces, N, and pair torques, N m; see [`pairs`]), their force
 /// and torque (N, N m; old on entry, new on return), velocity and spin (predicted on entry,
-/// end of step on return) and wall springs (N, `n_walls` per sphere).
+/// end of step on return, or the next step's prediction), centres (moved only by the next
+/// step's drift) and wall springs (N, `n_walls` per sphere).
 struct GatherPart<'s> {
     first: usize,
     sum_force: &'s mut [[f64; 3]],
     sum_torque: &'s mut [[f64; 3]],
+    position: &'s mut [[f64; 3]],
     force: &'s mut [[f64; 3]],
     torque: &'s mut [[f64; 3]],
     velocity: &'s mut [[f64; 3]],
@@ -975,24 +1066,23 @@ struct GatherPart<'s> {
 impl Gather<'_> {
     /// [`Gather::chunk_lanes`] with AVX lanes where the CPU has AVX2, else portable lanes;
     /// the scalar path when there are more than 64 walls.
-    fn chunk(&self, part: GatherPart<'_>) {
+    /// Returns true if the next step's drift (if done) made a rebuild due.
+    fn chunk(&self, part: GatherPart<'_>) -> bool {
         if self.planes.len() > 64 {
-            self.chunk_scalar(part);
-            return;
+            return self.chunk_scalar(part);
         }
         #[cfg(target_arch = "x86_64")]
         if pairs::simd_available() {
             // SAFETY: the CPU has AVX2.
-            unsafe { self.chunk_avx2(part) };
-            return;
+            return unsafe { self.chunk_avx2(part) };
         }
-        self.chunk_lanes::<lanes::Portable>(part);
+        self.chunk_lanes::<lanes::Portable>(part)
     }
 
     /// [`Gather::chunk_lanes`] with AVX lanes, compiled for AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn chunk_avx2(&self, part: GatherPart<'_>) {
+    unsafe fn chunk_avx2(&self, part: GatherPart<'_>) -> bool {
         self.chunk_lanes::<lanes::Avx>(part)
     }
 
@@ -1001,11 +1091,12 @@ impl Gather<'_> {
     /// spin: the same operations as [`forces::sphere_wall`]), and the second half kick of the
     /// spheres from slot `first` on.
     #[inline(always)]
-    fn chunk_lanes<T: lanes::Lanes>(&self, part: GatherPart<'_>) {
+    fn chunk_lanes<T: lanes::Lanes>(&self, part: GatherPart<'_>) -> bool {
         let GatherPart {
             first,
             sum_force,
             sum_torque,
+            position,
             force,
             torque,
             velocity,
@@ -1019,6 +1110,7 @@ impl Gather<'_> {
         let mut out = [WallOut::default(); WALL_HITS];
         let mut start = 0;
         let mut work = 0u32;
+        let mut due = false;
         while start < n {
             // collect the wall contacts of spheres start..end
             let mut count = 0;
@@ -1029,7 +1121,7 @@ impl Gather<'_> {
                 if count + near.count_ones() as usize > WALL_HITS {
                     break;
                 }
-                let (pos, r) = (self.position[slot], self.radius[slot]);
+                let (pos, r) = (position[end], self.radius[slot]);
                 while near != 0 {
                     let w = near.trailing_zeros() as usize;
                     near &= near - 1;
@@ -1057,7 +1149,12 @@ impl Gather<'_> {
                 }
                 end += 1;
             }
-            self.wall_batches::<T>(&hits[..count], first, velocity, spin, wall_shear, &mut out);
+            let spheres = Spheres {
+                position,
+                velocity,
+                spin,
+            };
+            self.wall_batches::<T>(&hits[..count], first, &spheres, wall_shear, &mut out);
             // sums, in wall order per sphere, and the kick
             let mut h = 0;
             for k in start..end {
@@ -1075,13 +1172,14 @@ impl Gather<'_> {
                     h += 1;
                     work += 4;
                 }
-                self.kick(slot, k, f, t, force, torque, velocity, spin);
+                due |= self.kick(slot, k, f, t, force, torque, position, velocity, spin);
             }
             start = end;
         }
         if n > 0 {
             self.record_gather_cost(first + n, work);
         }
+        due
     }
 
     /// Stores `work`, the gather work of the block before slot `slot` (that block's spheres
@@ -1102,8 +1200,7 @@ impl Gather<'_> {
         &self,
         hits: &[WallHit],
         first: usize,
-        velocity: &[[f64; 3]],
-        spin: &[[f64; 3]],
+        spheres: &Spheres<'_>,
         wall_shear: &[[f64; 3]],
         out: &mut [WallOut; WALL_HITS],
     ) {
@@ -1129,13 +1226,11 @@ impl Gather<'_> {
                 let wall = |l: usize| &self.walls[self.planes[hit(l).wall as usize].wall];
                 let n_walls = self.n_walls;
                 let input = pairs::Batch {
-                    position_i: V3::gather(std::array::from_fn(|l| {
-                        self.position[first + sphere(l)]
-                    })),
+                    position_i: V3::gather(std::array::from_fn(|l| spheres.position[sphere(l)])),
                     position_j: V3::gather(std::array::from_fn(|l| hit(l).point)),
-                    velocity_i: V3::gather(std::array::from_fn(|l| velocity[sphere(l)])),
+                    velocity_i: V3::gather(std::array::from_fn(|l| spheres.velocity[sphere(l)])),
                     velocity_j: V3::gather(std::array::from_fn(|l| wall(l).velocity)),
-                    spin_i: V3::gather(std::array::from_fn(|l| spin[sphere(l)])),
+                    spin_i: V3::gather(std::array::from_fn(|l| spheres.spin[sphere(l)])),
                     spin_j: V3::zero(),
                     radius_i: T::from_array(std::array::from_fn(|l| {
                         self.radius[first + sphere(l)]
@@ -1163,7 +1258,8 @@ impl Gather<'_> {
     }
 
     /// Second half kick of sphere `slot` (index `k` in the chunk) with its new force `f` (N)
-    /// and torque `t` (N m).
+    /// and torque `t` (N m), then, if this pass does it, the next step's kick and drift;
+    /// returns true if that drift made a rebuild due.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn kick(
@@ -1174,9 +1270,10 @@ impl Gather<'_> {
         t: [f64; 3],
         force: &mut [[f64; 3]],
         torque: &mut [[f64; 3]],
+        position: &mut [[f64; 3]],
         velocity: &mut [[f64; 3]],
         spin: &mut [[f64; 3]],
-    ) {
+    ) -> bool {
         // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
         velocity[k] = add(
             velocity[k],
@@ -1188,15 +1285,25 @@ impl Gather<'_> {
         );
         force[k] = f;
         torque[k] = t;
+        match &self.next {
+            Some(next) => {
+                let (inv_mass, inv_inertia) = (self.inv_mass[slot], self.inv_inertia[slot]);
+                let (x, v, w) = (&mut position[k], &mut velocity[k], &mut spin[k]);
+                next.sphere(x, v, w, f, t, inv_mass, inv_inertia);
+                next.rebuild_due(slot, *x)
+            }
+            None => false,
+        }
     }
 
     /// Scalar form of [`Gather::chunk_lanes`], for scenes with more than 64 walls (beyond
     /// what the `near_walls` bit masks hold): every sphere is tested against every wall.
-    fn chunk_scalar(&self, part: GatherPart<'_>) {
+    fn chunk_scalar(&self, part: GatherPart<'_>) -> bool {
         let GatherPart {
             first,
             sum_force,
             sum_torque,
+            position,
             force,
             torque,
             velocity,
@@ -1205,17 +1312,19 @@ impl Gather<'_> {
         } = part;
         self.add_cross(first, sum_force, sum_torque);
         let n_walls = self.n_walls;
+        let mut due = false;
         for k in 0..force.len() {
             let slot = first + k;
             let (mut f, mut t) = (sum_force[k], sum_torque[k]);
-            let (pos, r) = (self.position[slot], self.radius[slot]);
+            let (pos, r) = (position[k], self.radius[slot]);
             let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
             let (v, w) = (velocity[k], spin[k]);
             for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
                 self.wall(plane, shear, pos, r, v, w, &mut f, &mut t);
             }
-            self.kick(slot, k, f, t, force, torque, velocity, spin);
+            due |= self.kick(slot, k, f, t, force, torque, position, velocity, spin);
         }
+        due
     }
 
     /// Adds the cross lists to the pair sums of the spheres from slot `first` on, completing
