@@ -11,9 +11,11 @@
 //! One step is velocity Verlet in three flat passes: (1) half kick and drift of every sphere,
 //! (2) the pair pass: per block of slots, the forces of the touching candidate pairs summed into
 //! the block's spheres, forces on spheres of later blocks into cross lists, (3) for every
-//! sphere its cross-list entries in pair order, its wall contacts and the second half kick. The
-//! blocks and every summation order are fixed by the slots alone, so runs are bit-identical on
-//! any number of threads (and on CPUs with or without AVX2).
+//! sphere its cross-list entries in pair order, its wall contacts and the second half kick.
+//! Within [`Simulation::run_steps`] and [`Simulation::run_until`], pass (1) of the next step
+//! runs inside pass (3), sphere by sphere, so a step takes two passes. The blocks and every
+//! summation order are fixed by the slots alone, so runs are bit-identical on any number of
+//! threads (and on CPUs with or without AVX2).
 
 pub mod forces;
 pub mod lanes;
