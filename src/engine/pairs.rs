@@ -251,7 +251,8 @@ impl<'a> PairSums<'a> {
 
 impl PairPass<'_> {
     /// Runs all blocks: on the calling thread when `cuts` has a single part, else part t of
-    /// `cuts` (see [`Layout::cuts`]) on thread t (see [`super::broadcast_parts`]).
+    /// `cuts` (see [`Layout::cuts`]) on thread t of the current team, if any (else through
+    /// rayon::join).
     pub fn run(&self, out: PairSums<'_>, cuts: &[usize]) {
         let blocks = self.layout.blocks();
         if blocks == 0 {
