@@ -72,13 +72,14 @@ impl Default for EngineSettings {
 /// restored), for profiling; not part of the state.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PassTimes {
-    /// Half kick and drift (s).
+    /// Half kick and drift, where a step does it on its own (s; within `run_steps` and
+    /// `run_until` it is mostly done in the gather pass and counted there).
     pub drift: f64,
     /// Neighbour-list rebuilds, removal and spatial sort (s).
     pub rebuild: f64,
     /// Sphere-sphere pair pass (s).
     pub pairs: f64,
-    /// Cross slots, walls and second half kick (s).
+    /// Cross lists, walls, second half kick and the next step's drift where fused (s).
     pub gather: f64,
 }
 
@@ -509,8 +510,7 @@ impl Simulation {
         let reference = &self.neighbors.reference;
         let skin = self.neighbors.skin;
         let next = drift_next.then(|| DriftSettings::new(&self.settings, skin, reference, n));
-        // a stale list is rebuilt anyway
-        let stale = drift_next && reference.len() != n;
+        let stale = next.is_some_and(|s| s.stale);
         let ctx = Gather {
             walls: &self.walls,
             planes: &self.planes,
@@ -593,10 +593,8 @@ impl Simulation {
         let threads = self.team_size();
         let p = &mut self.particles;
         let reference = &self.neighbors.reference;
-        if reference.len() != p.len() {
-            self.rebuild_due = true;
-        }
         let next = DriftSettings::new(&self.settings, self.neighbors.skin, reference, p.len());
+        self.rebuild_due |= next.stale;
         let ctx = Drift {
             next,
             force: &p.force,
@@ -863,7 +861,9 @@ fn wall_contact(
 struct DriftSettings<'a> {
     half: f64,
     dt: f64,
-    /// Centres at the last rebuild, empty when the list is stale anyway.
+    /// True when the list no longer matches the spheres (a rebuild is due anyway).
+    stale: bool,
+    /// Centres at the last rebuild, empty when the list is stale.
     reference: &'a [[f64; 3]],
     /// Square of the displacement that makes a rebuild due (m^2).
     limit: f64,
@@ -878,6 +878,7 @@ impl<'a> DriftSettings<'a> {
         DriftSettings {
             half: 0.5 * dt,
             dt,
+            stale: reference.len() != n,
             reference: if reference.len() == n { reference } else { &[] },
             limit: 0.25 * skin * skin,
             keep: settings.keep_region,
@@ -1069,7 +1070,8 @@ impl Gather<'_> {
     /// [`Gather::chunk_lanes`] with AVX lanes where the CPU has AVX2, else portable lanes;
     /// the scalar path when there are more than 64 walls.
     /// Returns true if the next step's drift (if done) made a rebuild due.
-    fn chunk(&self, part: GatherPart<'_>) -> bool {
+    fn chunk(&self, mut part: GatherPart<'_>) -> bool {
+        self.add_cross(&mut part);
         if self.planes.len() > 64 {
             return self.chunk_scalar(part);
         }
@@ -1088,7 +1090,7 @@ impl Gather<'_> {
         self.chunk_lanes::<lanes::Avx>(part)
     }
 
-    /// Own-block sums plus cross-list entries in pair order, wall contacts in wall order (evaluated
+    /// Pair sums (completed by [`Gather::chunk`]), wall contacts in wall order (evaluated
     /// in batches by [`pairs::kernel`], with the wall as a second body of radius 0 and no
     /// spin: the same operations as [`forces::sphere_wall`]), and the second half kick of the
     /// spheres from slot `first` on.
@@ -1105,7 +1107,6 @@ impl Gather<'_> {
             spin,
             wall_shear,
         } = part;
-        self.add_cross(first, sum_force, sum_torque);
         let n_walls = self.n_walls;
         let n = force.len();
         let mut hits = [WallHit::default(); WALL_HITS];
@@ -1312,7 +1313,6 @@ impl Gather<'_> {
             spin,
             wall_shear,
         } = part;
-        self.add_cross(first, sum_force, sum_torque);
         let n_walls = self.n_walls;
         let mut due = false;
         for k in 0..force.len() {
@@ -1329,17 +1329,17 @@ impl Gather<'_> {
         due
     }
 
-    /// Adds the cross lists to the pair sums of the spheres from slot `first` on, completing
-    /// them: gravity plus all pair forces (N), and all pair torques (N m), of each sphere.
+    /// Adds the cross lists to the pair sums of the part's spheres, completing them: gravity
+    /// plus all pair forces (N), and all pair torques (N m), of each sphere.
     #[inline(always)]
-    fn add_cross(&self, first: usize, sum_force: &mut [[f64; 3]], sum_torque: &mut [[f64; 3]]) {
+    fn add_cross(&self, part: &mut GatherPart<'_>) {
         pairs::add_cross(
             self.cross,
             self.cross_start,
             self.cross_len,
-            first,
-            sum_force,
-            sum_torque,
+            part.first,
+            part.sum_force,
+            part.sum_torque,
         );
     }
 
