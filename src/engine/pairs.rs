@@ -50,7 +50,7 @@ pub struct Cross {
     pub torque: [f64; 3],
 }
 
-/// Where each block's pairs and room for its cross list are; derived from the pair list at
+/// Where each block's pairs and room for its cross lists are; derived from the pair list at
 /// every rebuild.
 #[derive(Debug, Default)]
 pub struct Layout {
@@ -60,8 +60,8 @@ pub struct Layout {
     slots_below: usize,
     /// Block b's pairs are `pairs[pair_start[b]..pair_start[b + 1]]`.
     pair_start: Vec<u32>,
-    /// Block b's cross list has room `cross_start[b]..cross_start[b + 1]` (one entry per
-    /// candidate cross pair; the touching ones fill it from the start).
+    /// Block b's cross lists have room `cross_start[b]..cross_start[b + 1]` (one entry per
+    /// candidate cross pair; see [`PairSums::cross_len`] for how the touching ones fill it).
     pub cross_start: Vec<u32>,
     /// Work of each block in the last pair pass (candidates + 4 x touching pairs), for
     /// [`Layout::cuts`].
@@ -485,26 +485,23 @@ pub fn add_cross(
 ) {
     let end = first + force.len();
     let blocks = end.div_ceil(BLOCK).min(cross_len.len());
+    let mut add_entry = |c: &Cross| {
+        let s = (c.sphere as usize).wrapping_sub(first);
+        if s < force.len() {
+            force[s] = add(force[s], c.force);
+            torque[s] = add(torque[s], c.torque);
+        }
+    };
     for b in 0..blocks {
         let [local, remote] = cross_len[b].map(|c| c as usize);
-        let entries = if b * BLOCK >= first {
-            let start = cross_start[b] as usize;
-            &cross[start..start + local]
-        } else {
-            let end = cross_start[b + 1] as usize;
-            &cross[end - remote..end]
-        };
-        let mut add_entry = |c: &Cross| {
-            let s = (c.sphere as usize).wrapping_sub(first);
-            if s < force.len() {
-                force[s] = add(force[s], c.force);
-                torque[s] = add(torque[s], c.torque);
-            }
-        };
+        let (start, end) = (cross_start[b] as usize, cross_start[b + 1] as usize);
         if b * BLOCK >= first {
-            entries.iter().for_each(&mut add_entry);
+            cross[start..start + local].iter().for_each(&mut add_entry);
         } else {
-            entries.iter().rev().for_each(&mut add_entry);
+            cross[end - remote..end]
+                .iter()
+                .rev()
+                .for_each(&mut add_entry);
         }
     }
 }
