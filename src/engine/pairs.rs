@@ -9,8 +9,10 @@
 //! lists, block by block and in pair order, to the sums of their spheres after the own blocks'
 //! sums. The blocks are the same on any number of threads, and so are the sums, bit for bit.
 //!
-//! Within a block the touching pairs are collected first and then evaluated [`LANES`] at a time
-//! by [`kernel`], which mirrors [`super::forces::sphere_sphere`] and
+//! Within a block a branch-free scan finds the touching pairs, [`SCAN`] candidates at a time,
+//! and after each such stretch every [`LANES`] touching pairs found are evaluated together
+//! (in pair order) by [`kernel`]: the scan's loads then run while the kernel's long chains of
+//! dependent arithmetic wait on each other. The kernel mirrors [`super::forces::sphere_sphere`] and
 //! [`super::forces::contact_force`] operation for operation over lane arrays that the compiler
 //! maps to SIMD instructions (AVX2 where the CPU has it, chosen at run time; the same IEEE
 //! operations either way, so results do not depend on the CPU).
@@ -27,8 +29,12 @@ use std::sync::atomic::{AtomicU32, Ordering};
 /// Slots per block. Fixed, so that the summation order is the same on any thread count.
 pub const BLOCK: usize = 256;
 
-/// Candidate pairs scanned before a kernel run.
+/// Room of the ring of touching pairs found by the scan and not yet evaluated.
 const HITS: usize = 256;
+
+/// Candidate pairs scanned between two kernel batches: the scan's loads then run in the
+/// shadow of the kernel's long chains of dependent arithmetic.
+const SCAN: usize = 16;
 
 /// How far a block has filled its cross lists: entries for spheres before `part_end` (the
 /// end of the block's part of the slots, see [`Layout::cuts`]) from the front of its room,
@@ -327,11 +333,12 @@ impl PairPass<'_> {
             local: 0,
             remote: 0,
         };
-        let mut work = 0u32;
-        for first in (0..pairs.len()).step_by(HITS) {
-            let end = (first + HITS).min(pairs.len());
+        // touching pairs found (`count`) and evaluated (`done`), in pair order, in a ring
+        let (mut count, mut done) = (0, 0);
+        for first in (0..pairs.len()).step_by(SCAN) {
+            let end = (first + SCAN).min(pairs.len());
             // SAFETY: `run` checked the pair indices against the sphere arrays.
-            let count = unsafe {
+            count = unsafe {
                 scan(
                     &pairs[first..end],
                     first as u32,
@@ -339,12 +346,27 @@ impl PairPass<'_> {
                     self.radius,
                     &mut out.shear[first..end],
                     &mut hits,
+                    count,
                     &mut opened,
                 )
             };
-            self.flush::<T>(&hits[..count], lo, pairs, &mut out, &mut cross);
-            work += (end - first + 4 * count) as u32;
+            while count - done >= LANES {
+                let at = done % HITS;
+                self.flush::<T>(&hits[at..at + LANES], lo, pairs, &mut out, &mut cross);
+                done += LANES;
+            }
         }
+        if done < count {
+            let at = done % HITS;
+            self.flush::<T>(
+                &hits[at..at + count - done],
+                lo,
+                pairs,
+                &mut out,
+                &mut cross,
+            );
+        }
+        let work = (pairs.len() + 4 * count) as u32;
         out.cross_len[0] = [cross.local as u32, cross.remote as u32];
         self.layout.cost[b].store(work, Ordering::Relaxed);
     }
@@ -418,9 +440,10 @@ impl PairPass<'_> {
     }
 }
 
-/// Scans candidate pairs `pairs` (local indices from `first`): writes every candidate to
-/// `hits` and returns how many touch (those come first, in order); zeroes the spring of each
-/// pair not touching (`opened` is scratch space).
+/// Scans candidate pairs `pairs` (local indices from `first`): appends the touching ones, in
+/// order, to the ring `hits` that holds `count` so far, and returns the new count (every
+/// candidate is written at the ring's next free place, which only a touching one keeps);
+/// zeroes the spring of each pair not touching (`opened` is scratch space).
 ///
 /// # Safety
 /// Every sphere index of `pairs` must be below `position.len()` and `radius.len()` (checked
@@ -433,9 +456,9 @@ unsafe fn scan(
     radius: &[f64],
     shear: &mut [[f64; 3]],
     hits: &mut [u32; HITS],
+    mut count: usize,
     opened: &mut [u32; HITS],
 ) -> usize {
-    let mut count = 0;
     let shear = &mut shear[..pairs.len()];
     // pairs that stopped touching but still hold a spring (rare): reset after the loop, so
     // that the loop itself stores nothing per pair but its `hits` entry
