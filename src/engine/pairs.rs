@@ -45,6 +45,13 @@ struct CrossFill {
     remote: usize,
 }
 
+/// The touching pairs the scan found in a block so far (local pair indices, in pair order):
+/// `count` of them, the last ones in the ring `hits`.
+struct Found {
+    hits: [u32; HITS],
+    count: usize,
+}
+
 /// The force and torque a touching cross pair exerts on its second sphere.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Cross {
@@ -326,47 +333,45 @@ impl PairPass<'_> {
             *f = gravity_force(self.gravity, self.mass[lo + k]);
         }
         out.torque.fill([0.0; 3]);
-        let mut hits = [0u32; HITS];
+        let mut found = Found {
+            hits: [0; HITS],
+            count: 0,
+        };
         let mut opened = [0u32; HITS];
         let mut cross = CrossFill {
             part_end,
             local: 0,
             remote: 0,
         };
-        // touching pairs found (`count`) and evaluated (`done`), in pair order, in a ring
-        let (mut count, mut done) = (0, 0);
+        // touching pairs evaluated so far
+        let mut done = 0;
         for first in (0..pairs.len()).step_by(SCAN) {
             let end = (first + SCAN).min(pairs.len());
             // SAFETY: `run` checked the pair indices against the sphere arrays.
-            count = unsafe {
+            unsafe {
                 scan(
                     &pairs[first..end],
                     first as u32,
                     self.position,
                     self.radius,
                     &mut out.shear[first..end],
-                    &mut hits,
-                    count,
+                    &mut found,
                     &mut opened,
                 )
             };
-            while count - done >= LANES {
+            while found.count - done >= LANES {
                 let at = done % HITS;
-                self.flush::<T>(&hits[at..at + LANES], lo, pairs, &mut out, &mut cross);
+                let batch = &found.hits[at..at + LANES];
+                self.flush::<T>(batch, lo, pairs, &mut out, &mut cross);
                 done += LANES;
             }
         }
-        if done < count {
+        if done < found.count {
             let at = done % HITS;
-            self.flush::<T>(
-                &hits[at..at + count - done],
-                lo,
-                pairs,
-                &mut out,
-                &mut cross,
-            );
+            let rest = &found.hits[at..at + found.count - done];
+            self.flush::<T>(rest, lo, pairs, &mut out, &mut cross);
         }
-        let work = (pairs.len() + 4 * count) as u32;
+        let work = (pairs.len() + 4 * found.count) as u32;
         out.cross_len[0] = [cross.local as u32, cross.remote as u32];
         self.layout.cost[b].store(work, Ordering::Relaxed);
     }
@@ -440,10 +445,10 @@ impl PairPass<'_> {
     }
 }
 
-/// Scans candidate pairs `pairs` (local indices from `first`): appends the touching ones, in
-/// order, to the ring `hits` that holds `count` so far, and returns the new count (every
-/// candidate is written at the ring's next free place, which only a touching one keeps);
-/// zeroes the spring of each pair not touching (`opened` is scratch space).
+/// Scans candidate pairs `pairs` (local indices from `first`): adds the touching ones, in
+/// order, to `found` (every candidate is written at the ring's next free place, which only a
+/// touching one keeps); zeroes the spring of each pair not touching (`opened` is scratch
+/// space).
 ///
 /// # Safety
 /// Every sphere index of `pairs` must be below `position.len()` and `radius.len()` (checked
@@ -455,10 +460,10 @@ unsafe fn scan(
     position: &[[f64; 3]],
     radius: &[f64],
     shear: &mut [[f64; 3]],
-    hits: &mut [u32; HITS],
-    mut count: usize,
+    found: &mut Found,
     opened: &mut [u32; HITS],
-) -> usize {
+) {
+    let Found { hits, count } = found;
     let shear = &mut shear[..pairs.len()];
     // pairs that stopped touching but still hold a spring (rare): reset after the loop, so
     // that the loop itself stores nothing per pair but its `hits` entry
@@ -478,8 +483,8 @@ unsafe fn scan(
         let d = sub(xj, xi);
         let reach = ri + rj;
         let touching = dot(d, d) < reach * reach;
-        hits[count & (HITS - 1)] = first + k as u32;
-        count += touching as usize;
+        hits[*count & (HITS - 1)] = first + k as u32;
+        *count += touching as usize;
         // any bit set: a spring to forget (a spring of signed zeros is reset to +0 as well)
         let s = shear[k];
         let held = (s[0].to_bits() | s[1].to_bits() | s[2].to_bits()) != 0;
@@ -490,7 +495,6 @@ unsafe fn scan(
     for &k in &opened[..n_opened] {
         shear[k as usize] = [0.0; 3];
     }
-    count
 }
 
 /// Adds the cross lists `cross` (room `cross_start` per block, lengths `cross_len`) to the
