@@ -1034,6 +1034,48 @@ struct WallHit {
     point: [f64; 3],
 }
 
+/// Counts the gather work of the blocks of a part of the slots `first..end` (spheres + 4 x
+/// wall contacts per block) and stores it in [`Gather::gather_cost`], block by block.
+struct GatherWork {
+    first: usize,
+    end: usize,
+    /// The block being counted, and its wall contacts so far.
+    block: usize,
+    hits: u32,
+}
+
+impl GatherWork {
+    /// A wall contact of the sphere in `slot` (slots in increasing order).
+    #[inline(always)]
+    fn hit(&mut self, gather: &Gather<'_>, slot: usize) {
+        while self.block < slot / pairs::BLOCK {
+            self.store(gather);
+        }
+        self.hits += 1;
+    }
+
+    /// Stores the count of the current block and moves to the next.
+    fn store(&mut self, gather: &Gather<'_>) {
+        let b = self.block;
+        let spheres = ((b + 1) * pairs::BLOCK).min(self.end) - (b * pairs::BLOCK).max(self.first);
+        if let Some(c) = gather.gather_cost.get(b) {
+            c.store(
+                spheres as u32 + 4 * self.hits,
+                std::sync::atomic::Ordering::Relaxed,
+            );
+        }
+        self.block += 1;
+        self.hits = 0;
+    }
+
+    /// Stores the counts of the part's remaining blocks.
+    fn finish(mut self, gather: &Gather<'_>) {
+        while self.block * pairs::BLOCK < self.end {
+            self.store(gather);
+        }
+    }
+}
+
 /// Centres (m), velocities (m/s) and spins (rad/s) of the spheres of a gather chunk.
 struct Spheres<'s> {
     position: &'s [[f64; 3]],
@@ -1112,7 +1154,12 @@ impl Gather<'_> {
         let mut hits = [WallHit::default(); WALL_HITS];
         let mut out = [WallOut::default(); WALL_HITS];
         let mut start = 0;
-        let mut work = 0u32;
+        let mut work = GatherWork {
+            first,
+            end: first + n,
+            block: first / pairs::BLOCK,
+            hits: 0,
+        };
         let mut due = false;
         while start < n {
             // collect the wall contacts of spheres start..end
@@ -1158,42 +1205,70 @@ impl Gather<'_> {
                 spin,
             };
             self.wall_batches::<T>(&hits[..count], first, &spheres, wall_shear, &mut out);
-            // sums, in wall order per sphere, and the kick
-            let mut h = 0;
-            for k in start..end {
-                let slot = first + k;
-                if slot % pairs::BLOCK == 0 {
-                    self.record_gather_cost(slot, work);
-                    work = 0;
-                }
-                let (mut f, mut t) = (sum_force[k], sum_torque[k]);
-                work += 1;
-                while h < count && hits[h].sphere as usize == k {
-                    f = add(f, out[h].force);
-                    t = add(t, out[h].torque);
-                    wall_shear[k * n_walls + hits[h].wall as usize] = out[h].shear;
-                    h += 1;
-                    work += 4;
-                }
-                due |= self.kick(slot, k, f, t, force, torque, position, velocity, spin);
+            // the wall forces added to the sums, in wall order per sphere
+            for (hit, o) in hits[..count].iter().zip(&out) {
+                let k = hit.sphere as usize;
+                sum_force[k] = add(sum_force[k], o.force);
+                sum_torque[k] = add(sum_torque[k], o.torque);
+                wall_shear[k * n_walls + hit.wall as usize] = o.shear;
             }
+            for hit in &hits[..count] {
+                work.hit(self, first + hit.sphere as usize);
+            }
+            let (a, b) = (start, end);
+            due |= self.kick_all(
+                first + a,
+                &sum_force[a..b],
+                &sum_torque[a..b],
+                &mut force[a..b],
+                &mut torque[a..b],
+                &mut position[a..b],
+                &mut velocity[a..b],
+                &mut spin[a..b],
+            );
             start = end;
         }
-        if n > 0 {
-            self.record_gather_cost(first + n, work);
-        }
+        work.finish(self);
         due
     }
 
-    /// Stores `work`, the gather work of the block before slot `slot` (that block's spheres
-    /// in this chunk), unless `slot` starts the chunk.
+    /// Second half kick of the spheres from slot `first` on with their completed sums (N,
+    /// N m), then, if this pass does it, the next step's kick and drift; true if that drift
+    /// made a rebuild due. One flat loop over the spheres.
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn record_gather_cost(&self, slot: usize, work: u32) {
-        if work > 0 {
-            if let Some(c) = self.gather_cost.get((slot - 1) / pairs::BLOCK) {
-                c.store(work, std::sync::atomic::Ordering::Relaxed);
+    fn kick_all(
+        &self,
+        first: usize,
+        sum_force: &[[f64; 3]],
+        sum_torque: &[[f64; 3]],
+        force: &mut [[f64; 3]],
+        torque: &mut [[f64; 3]],
+        position: &mut [[f64; 3]],
+        velocity: &mut [[f64; 3]],
+        spin: &mut [[f64; 3]],
+    ) -> bool {
+        let n = sum_force.len();
+        let (sum_torque, force, torque) = (&sum_torque[..n], &mut force[..n], &mut torque[..n]);
+        let (position, velocity, spin) = (&mut position[..n], &mut velocity[..n], &mut spin[..n]);
+        let inv_mass = &self.inv_mass[first..first + n];
+        let inv_inertia = &self.inv_inertia[first..first + n];
+        let half = self.half;
+        let mut due = false;
+        for k in 0..n {
+            let (f, t) = (sum_force[k], sum_torque[k]);
+            // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
+            velocity[k] = add(velocity[k], scale(sub(f, force[k]), half * inv_mass[k]));
+            spin[k] = add(spin[k], scale(sub(t, torque[k]), half * inv_inertia[k]));
+            force[k] = f;
+            torque[k] = t;
+            if let Some(next) = &self.next {
+                let (x, v, w) = (&mut position[k], &mut velocity[k], &mut spin[k]);
+                next.sphere(x, v, w, f, t, inv_mass[k], inv_inertia[k]);
+                due |= next.rebuild_due(first + k, *x);
             }
         }
+        due
     }
 
     /// Evaluates the wall contacts `hits`, [`lanes::LANES`] of one wall kind at a time, into
@@ -1260,45 +1335,6 @@ impl Gather<'_> {
         }
     }
 
-    /// Second half kick of sphere `slot` (index `k` in the chunk) with its new force `f` (N)
-    /// and torque `t` (N m), then, if this pass does it, the next step's kick and drift;
-    /// returns true if that drift made a rebuild due.
-    #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
-    fn kick(
-        &self,
-        slot: usize,
-        k: usize,
-        f: [f64; 3],
-        t: [f64; 3],
-        force: &mut [[f64; 3]],
-        torque: &mut [[f64; 3]],
-        position: &mut [[f64; 3]],
-        velocity: &mut [[f64; 3]],
-        spin: &mut [[f64; 3]],
-    ) -> bool {
-        // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
-        velocity[k] = add(
-            velocity[k],
-            scale(sub(f, force[k]), self.half * self.inv_mass[slot]),
-        );
-        spin[k] = add(
-            spin[k],
-            scale(sub(t, torque[k]), self.half * self.inv_inertia[slot]),
-        );
-        force[k] = f;
-        torque[k] = t;
-        match &self.next {
-            Some(next) => {
-                let (inv_mass, inv_inertia) = (self.inv_mass[slot], self.inv_inertia[slot]);
-                let (x, v, w) = (&mut position[k], &mut velocity[k], &mut spin[k]);
-                next.sphere(x, v, w, f, t, inv_mass, inv_inertia);
-                next.rebuild_due(slot, *x)
-            }
-            None => false,
-        }
-    }
-
     /// Scalar form of [`Gather::chunk_lanes`], for scenes with more than 64 walls (beyond
     /// what the `near_walls` bit masks hold): every sphere is tested against every wall.
     fn chunk_scalar(&self, part: GatherPart<'_>) -> bool {
@@ -1314,19 +1350,19 @@ impl Gather<'_> {
             wall_shear,
         } = part;
         let n_walls = self.n_walls;
-        let mut due = false;
         for k in 0..force.len() {
             let slot = first + k;
-            let (mut f, mut t) = (sum_force[k], sum_torque[k]);
+            let (f, t) = (&mut sum_force[k], &mut sum_torque[k]);
             let (pos, r) = (position[k], self.radius[slot]);
             let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
             let (v, w) = (velocity[k], spin[k]);
             for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
-                self.wall(plane, shear, pos, r, v, w, &mut f, &mut t);
+                self.wall(plane, shear, pos, r, v, w, f, t);
             }
-            due |= self.kick(slot, k, f, t, force, torque, position, velocity, spin);
         }
-        due
+        self.kick_all(
+            first, sum_force, sum_torque, force, torque, position, velocity, spin,
+        )
     }
 
     /// Adds the cross lists to the pair sums of the part's spheres, completing them: gravity
