@@ -1211,9 +1211,7 @@ impl Gather<'_> {
                 sum_force[k] = add(sum_force[k], o.force);
                 sum_torque[k] = add(sum_torque[k], o.torque);
                 wall_shear[k * n_walls + hit.wall as usize] = o.shear;
-            }
-            for hit in &hits[..count] {
-                work.hit(self, first + hit.sphere as usize);
+                work.hit(self, first + k);
             }
             let (a, b) = (start, end);
             due |= self.kick_all(
