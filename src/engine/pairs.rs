@@ -9,7 +9,7 @@
 //! lists, block by block and in pair order, to the sums of their spheres after the own blocks'
 //! sums. The blocks are the same on any number of threads, and so are the sums, bit for bit.
 //!
-//! Within a block a branch-free scan finds the touching pairs, [`SCAN`] candidates at a time,
+//! Within a block a branch-free scan finds the touching pairs, 16 candidates (`SCAN`) at a time,
 //! and after each such stretch every [`LANES`] touching pairs found are evaluated together
 //! (in pair order) by [`kernel`]: the scan's loads then run while the kernel's long chains of
 //! dependent arithmetic wait on each other. The kernel mirrors [`super::forces::sphere_sphere`] and
