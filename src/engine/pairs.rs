@@ -9,13 +9,14 @@
 //! lists, block by block and in pair order, to the sums of their spheres after the own blocks'
 //! sums. The blocks are the same on any number of threads, and so are the sums, bit for bit.
 //!
-//! Within a block a branch-free scan finds the touching pairs, 16 candidates (`SCAN`) at a time,
-//! and after each such stretch every [`LANES`] touching pairs found are evaluated together
-//! (in pair order) by [`kernel`]: the scan's loads then run while the kernel's long chains of
-//! dependent arithmetic wait on each other. The kernel mirrors [`super::forces::sphere_sphere`] and
-//! [`super::forces::contact_force`] operation for operation over lane arrays that the compiler
-//! maps to SIMD instructions (AVX2 where the CPU has it, chosen at run time; the same IEEE
-//! operations either way, so results do not depend on the CPU).
+//! Within a block a branch-free scan finds the touching pairs, 16 candidates (`SCAN`) at a
+//! time, and after each such stretch every [`LANES`] touching pairs found are evaluated
+//! together (in pair order) by [`kernel`]: the scan's loads then run while the kernel's long
+//! chains of dependent arithmetic wait on each other. The kernel mirrors
+//! [`super::forces::sphere_sphere`] and [`super::forces::contact_force`] operation for
+//! operation over lane arrays that the compiler maps to SIMD instructions (AVX2 where the CPU
+//! has it, chosen at run time; the same IEEE operations either way, so results do not depend
+//! on the CPU).
 
 #[cfg(target_arch = "x86_64")]
 use super::lanes::Avx;
