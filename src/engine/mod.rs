@@ -147,7 +147,10 @@ pub struct Simulation {
     cross_len: Vec<[u32; 2]>,
     #[serde(skip)]
     planes: Vec<Plane>,
-    /// Slot boundaries of the parts each thread works on (see [`broadcast_parts`]).
+    /// Block and slot boundaries of the parts each thread works on (see
+    /// [`broadcast_parts`]).
+    #[serde(skip)]
+    block_cuts: Vec<usize>,
     #[serde(skip)]
     slot_cuts: Vec<usize>,
     /// Per-sphere sums of gravity and the own-block pair forces, and of the pair torques.
@@ -212,6 +215,7 @@ impl Simulation {
             layout: pairs::Layout::default(),
             cross: Vec::new(),
             cross_len: Vec::new(),
+            block_cuts: Vec::new(),
             slot_cuts: Vec::new(),
             planes: Vec::new(),
             sum_force: Vec::new(),
@@ -451,7 +455,8 @@ impl Simulation {
         let nl = &mut self.neighbors;
         let n = self.particles.len();
         self.layout.update(&nl.pairs, n, nl.rebuilds);
-        let block_cuts = self.layout.cuts(threads);
+        self.layout.cuts(threads, &mut self.block_cuts);
+        let block_cuts = &self.block_cuts;
         self.slot_cuts.clear();
         self.slot_cuts
             .extend(block_cuts.iter().map(|&b| (b * pairs::BLOCK).min(n)));
@@ -482,7 +487,7 @@ impl Simulation {
                 force: &mut self.sum_force,
                 torque: &mut self.sum_torque,
             },
-            &block_cuts,
+            block_cuts,
         );
         self.timings.pairs += clock.elapsed().as_secs_f64();
         let clock = std::time::Instant::now();
@@ -1110,12 +1115,23 @@ struct GatherPart<'s> {
 
 impl Gather<'_> {
     /// [`Gather::chunk_lanes`] with AVX lanes where the CPU has AVX2, else portable lanes;
-    /// the scalar path when there are more than 64 walls.
+    /// the scalar walls when there are more than 64.
     /// Returns true if the next step's drift (if done) made a rebuild due.
     fn chunk(&self, mut part: GatherPart<'_>) -> bool {
         self.add_cross(&mut part);
         if self.planes.len() > 64 {
-            return self.chunk_scalar(part);
+            self.walls_scalar(&mut part);
+            let p = part;
+            return self.kick_all(
+                p.first,
+                p.sum_force,
+                p.sum_torque,
+                p.force,
+                p.torque,
+                p.position,
+                p.velocity,
+                p.spin,
+            );
         }
         #[cfg(target_arch = "x86_64")]
         if pairs::simd_available() {
@@ -1333,34 +1349,21 @@ impl Gather<'_> {
         }
     }
 
-    /// Scalar form of [`Gather::chunk_lanes`], for scenes with more than 64 walls (beyond
-    /// what the `near_walls` bit masks hold): every sphere is tested against every wall.
-    fn chunk_scalar(&self, part: GatherPart<'_>) -> bool {
-        let GatherPart {
-            first,
-            sum_force,
-            sum_torque,
-            position,
-            force,
-            torque,
-            velocity,
-            spin,
-            wall_shear,
-        } = part;
+    /// The wall contacts of [`Gather::chunk_lanes`] in scalar form, added to the part's pair
+    /// sums, for scenes with more than 64 walls (beyond what the `near_walls` bit masks
+    /// hold): every sphere is tested against every wall.
+    fn walls_scalar(&self, part: &mut GatherPart<'_>) {
         let n_walls = self.n_walls;
-        for k in 0..force.len() {
-            let slot = first + k;
-            let (f, t) = (&mut sum_force[k], &mut sum_torque[k]);
-            let (pos, r) = (position[k], self.radius[slot]);
-            let shears = &mut wall_shear[k * n_walls..k * n_walls + self.planes.len()];
-            let (v, w) = (velocity[k], spin[k]);
+        for k in 0..part.force.len() {
+            let slot = part.first + k;
+            let (f, t) = (&mut part.sum_force[k], &mut part.sum_torque[k]);
+            let (pos, r) = (part.position[k], self.radius[slot]);
+            let shears = &mut part.wall_shear[k * n_walls..k * n_walls + self.planes.len()];
+            let (v, w) = (part.velocity[k], part.spin[k]);
             for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
                 self.wall(plane, shear, pos, r, v, w, f, t);
             }
         }
-        self.kick_all(
-            first, sum_force, sum_torque, force, torque, position, velocity, spin,
-        )
     }
 
     /// Adds the cross lists to the pair sums of the part's spheres, completing them: gravity
@@ -1391,35 +1394,23 @@ impl Gather<'_> {
         f: &mut [f64; 3],
         t: &mut [f64; 3],
     ) {
-        let dt = self.dt;
-        {
-            {
-                let rel = sub(pos, plane.origin);
-                let height = dot(rel, plane.normal);
-                // inactive walls have an infinite offset and never touch
-                if !(height < r && height > plane.floor) {
-                    // same as always writing zero, but without the store in the common case
-                    if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
-                        *shear = [0.0; 3];
-                    }
-                    return;
-                }
-                let wall = &self.walls[plane.wall];
-                let Some(touch) = sphere_wall(
-                    pos,
-                    r,
-                    velocity,
-                    spin,
-                    wall.closest_point(pos),
-                    wall.velocity,
-                ) else {
-                    *shear = [0.0; 3];
-                    return;
-                };
-                let out = contact_force(&touch, self.contact.get(wall.kind), shear, dt);
-                *f = add(*f, out.force);
-                *t = add(*t, out.torque_first);
+        let height = dot(sub(pos, plane.origin), plane.normal);
+        // inactive walls have an infinite offset and never touch
+        if !(height < r && height > plane.floor) {
+            // same as always writing zero, but without the store in the common case
+            if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
+                *shear = [0.0; 3];
             }
+            return;
         }
+        let wall = &self.walls[plane.wall];
+        let closest = wall.closest_point(pos);
+        let Some(touch) = sphere_wall(pos, r, velocity, spin, closest, wall.velocity) else {
+            *shear = [0.0; 3];
+            return;
+        };
+        let out = contact_force(&touch, self.contact.get(wall.kind), shear, self.dt);
+        *f = add(*f, out.force);
+        *t = add(*t, out.torque_first);
     }
 }

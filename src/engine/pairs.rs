@@ -84,13 +84,15 @@ pub struct Layout {
     pub gather_cost: Vec<AtomicU32>,
 }
 
-/// Block boundaries cutting blocks of work `cost` into `parts` runs of about equal work.
-fn balanced_cuts(cost: &[f64], parts: usize) -> Vec<usize> {
-    let blocks = cost.len();
-    let total: f64 = cost.iter().sum();
-    let mut cuts = vec![0];
+/// Block boundaries cutting `blocks` blocks of work `cost(b)` into `parts` runs of about equal
+/// work, into `cuts`.
+fn balanced_cuts(cost: impl Fn(usize) -> f64, blocks: usize, parts: usize, cuts: &mut Vec<usize>) {
+    let total: f64 = (0..blocks).map(&cost).sum();
+    cuts.clear();
+    cuts.push(0);
     let mut sum = 0.0;
-    for (b, c) in cost.iter().enumerate() {
+    for b in 0..blocks {
+        let c = cost(b);
         let t = cuts.len();
         if t < parts && sum + 0.5 * c > total * t as f64 / parts as f64 {
             cuts.push(b);
@@ -101,7 +103,6 @@ fn balanced_cuts(cost: &[f64], parts: usize) -> Vec<usize> {
         cuts.push(blocks);
     }
     cuts.push(blocks);
-    cuts
 }
 
 /// A copy of atomic counters.
@@ -142,17 +143,19 @@ impl Layout {
     /// The work counted is that of the pair pass plus that of the gather pass, and all passes
     /// of a step use the same cuts: each thread then finds the data of its spheres in its own
     /// core's cache, which matters more than a perfect balance of any one pass.
-    pub fn cuts(&self, parts: usize) -> Vec<usize> {
+    /// Written into `cuts` (no allocation once it has room).
+    pub fn cuts(&self, parts: usize, cuts: &mut Vec<usize>) {
+        let blocks = self.blocks();
         if parts <= 1 {
-            return vec![0, self.blocks()];
+            cuts.clear();
+            cuts.extend([0, blocks]);
+            return;
         }
-        let cost: Vec<f64> = self
-            .cost
-            .iter()
-            .zip(&self.gather_cost)
-            .map(|(a, b)| (a.load(Ordering::Relaxed) + b.load(Ordering::Relaxed)).max(1) as f64)
-            .collect();
-        balanced_cuts(&cost, parts)
+        let cost = |b: usize| {
+            let work = self.cost[b].load(Ordering::Relaxed);
+            (work + self.gather_cost[b].load(Ordering::Relaxed)).max(1) as f64
+        };
+        balanced_cuts(cost, blocks, parts, cuts);
     }
 
     /// Re-derives the layout for `pairs` (sorted by (i, j)) of `n` spheres unless it is
@@ -815,7 +818,9 @@ mod tests {
                 None => want_shear[k] = [0.0; 3],
             }
         }
-        for cuts in [vec![0, layout.blocks()], layout.cuts(2)] {
+        let mut two = Vec::new();
+        layout.cuts(2, &mut two);
+        for cuts in [vec![0, layout.blocks()], two] {
             let mut shear = nl.shear.clone();
             let mut cross = vec![Cross::default(); layout.cross_count()];
             let mut cross_len = vec![[0; 2]; layout.blocks()];
