@@ -38,7 +38,7 @@ fn run<T: Lanes>(b: &mut [Batch<T>], p: &PairParams, n: usize) -> f64 {
     let mut acc = 0.0;
     for _ in 0..n {
         for x in b.iter_mut() {
-            let o = kernel(x, p, 2e-6);
+            let o = kernel(x, p, 2e-6, true);
             x.shear = o.shear;
             acc += o.force.0[0].to_array()[0];
         }

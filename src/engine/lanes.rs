@@ -33,6 +33,8 @@ pub trait Lanes:
     fn max(self, o: Self) -> Self;
     /// Per lane: `yes` where a > b, else `no`.
     fn where_gt(a: Self, b: Self, yes: Self, no: Self) -> Self;
+    /// True if a > b in any lane (false in a lane where either is NaN).
+    fn any_gt(a: Self, b: Self) -> bool;
     /// Per lane: `yes` where a != b (true when either is NaN), else `no`.
     fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self;
     /// Per lane: `yes` where a == b, else `no`.
@@ -133,6 +135,10 @@ impl Lanes for Portable {
     #[inline(always)]
     fn where_gt(a: Self, b: Self, yes: Self, no: Self) -> Self {
         Portable::pick(a, b, yes, no, |x, y| x > y)
+    }
+    #[inline(always)]
+    fn any_gt(a: Self, b: Self) -> bool {
+        (0..LANES).any(|l| a.0[l] > b.0[l])
     }
     #[inline(always)]
     fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self {
@@ -269,6 +275,15 @@ mod avx {
         fn where_gt(a: Self, b: Self, yes: Self, no: Self) -> Self {
             // SAFETY: see the module doc.
             unsafe { blend(both!(_mm256_cmp_pd::<_CMP_GT_OQ>, a, b).0, yes, no) }
+        }
+        #[inline(always)]
+        fn any_gt(a: Self, b: Self) -> bool {
+            let mut any = 0;
+            for r in 0..REGS {
+                // SAFETY: see the module doc.
+                any |= unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(a.0[r], b.0[r])) };
+            }
+            any != 0
         }
         #[inline(always)]
         fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self {

@@ -1332,7 +1332,7 @@ impl Gather<'_> {
                         wall_shear[sphere(l) * n_walls + hit(l).wall as usize]
                     })),
                 };
-                let result = pairs::kernel(&input, params, self.dt);
+                let result = pairs::kernel(&input, params, self.dt, false);
                 let (force, torque, shear) = (
                     result.force.scatter(),
                     result.torque_i.scatter(),

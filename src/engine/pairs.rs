@@ -412,7 +412,7 @@ impl PairPass<'_> {
                 radius_j: T::from_array(std::array::from_fn(|l| self.radius[j[l]])),
                 shear: at(out.shear, &k),
             };
-            let result = kernel(&input, self.params, self.dt);
+            let result = kernel(&input, self.params, self.dt, true);
             let force = result.force.scatter();
             let torque_i = result.torque_i.scatter();
             let torque_j = result.torque_j.scatter();
@@ -594,9 +594,17 @@ pub struct BatchOut<T> {
 
 /// [`super::forces::sphere_sphere`] followed by [`super::forces::contact_force`] for
 /// [`LANES`] touching pairs at once, the same operations in the same order (a test checks the
-/// results bit for bit); branches become per-lane selects.
+/// results bit for bit); branches become per-lane selects. With `mostly_stuck` set, the
+/// Coulomb cap's square root and division are skipped when no lane slides (the same results;
+/// it pays where most contacts stick, as between spheres, and not where the branch is hard to
+/// predict, as on the base).
 #[inline(always)]
-pub fn kernel<T: Lanes>(b: &Batch<T>, params: &PairParams, dt: f64) -> BatchOut<T> {
+pub fn kernel<T: Lanes>(
+    b: &Batch<T>,
+    params: &PairParams,
+    dt: f64,
+    mostly_stuck: bool,
+) -> BatchOut<T> {
     // kinematics (sphere_sphere)
     let d = b.position_j - b.position_i;
     let dist = d.dot(d).sqrt();
@@ -633,10 +641,12 @@ pub fn kernel<T: Lanes>(b: &Batch<T>, params: &PairParams, dt: f64) -> BatchOut<
     let mut tangential = s + dashpot;
     let limit = T::splat(params.friction) * normal_clipped;
     let t2 = tangential.dot(tangential);
-    let capped = V3::where_gt(t2, zero, tangential.scale(limit / t2.sqrt()), V3::zero());
     let limit2 = limit * limit;
-    s = V3::where_gt(t2, limit2, capped - dashpot, s);
-    tangential = V3::where_gt(t2, limit2, capped, tangential);
+    if !mostly_stuck || T::any_gt(t2, limit2) {
+        let capped = V3::where_gt(t2, zero, tangential.scale(limit / t2.sqrt()), V3::zero());
+        s = V3::where_gt(t2, limit2, capped - dashpot, s);
+        tangential = V3::where_gt(t2, limit2, capped, tangential);
+    }
 
     let nxt = n.cross(tangential);
     BatchOut {
@@ -671,9 +681,10 @@ mod tests {
         *table.get(PairKind::SphereSphere)
     }
 
-    /// Random touching pairs: overlaps up to 2 % of the diameter, speeds up to 1 m/s, spins up
-    /// to 100 rad/s, springs from zero to beyond the Coulomb cap.
-    fn random_contact(rng: &mut Rng) -> ([[f64; 3]; 7], [f64; 2]) {
+    /// Random touching pairs: overlaps up to 2 % of the diameter, speeds up to `speed` m/s,
+    /// spins up to 100 `speed` rad/s, springs up to 5 `speed` N (with `speed` 1: from zero to
+    /// beyond the Coulomb cap; with 0.01 nearly all stick).
+    fn random_contact(rng: &mut Rng, speed: f64) -> ([[f64; 3]; 7], [f64; 2]) {
         let mut v = |s: f64| [0, 1, 2].map(|_| s * (2.0 * rng.uniform() - 1.0));
         let r = [0.008, 0.0075];
         let dir = v(1.0);
@@ -681,17 +692,30 @@ mod tests {
         let dist = (r[0] + r[1]) * (1.0 - 0.02 * 0.5 * (1.0 + dir[0]));
         let pj = scale(dir, dist / len);
         (
-            [[0.0; 3], pj, v(1.0), v(1.0), v(100.0), v(100.0), v(5.0)],
+            [
+                [0.0; 3],
+                pj,
+                v(speed),
+                v(speed),
+                v(100.0 * speed),
+                v(100.0 * speed),
+                v(5.0 * speed),
+            ],
             r,
         )
     }
 
-    fn check_kernel<T: Lanes>(mindlin: bool) {
+    /// Batches of random contacts through [`kernel`] against the scalar law, bit for bit;
+    /// returns the number of batches in which every lane stuck (no Coulomb cap).
+    fn check_kernel<T: Lanes>(mindlin: bool, speed: f64, mostly_stuck: bool) -> usize {
         let p = params(mindlin);
         let dt = 2e-6;
         let mut rng = Rng::new(7);
+        let mut all_stuck = 0;
         for _ in 0..500 {
-            let cases: Vec<_> = (0..LANES).map(|_| random_contact(&mut rng)).collect();
+            let cases: Vec<_> = (0..LANES)
+                .map(|_| random_contact(&mut rng, speed))
+                .collect();
             let lane = |q: usize| V3::<T>::gather(std::array::from_fn(|l| cases[l].0[q]));
             let batch = Batch {
                 position_i: lane(0),
@@ -704,33 +728,56 @@ mod tests {
                 radius_j: T::from_array(std::array::from_fn(|l| cases[l].1[1])),
                 shear: lane(6),
             };
-            let out = kernel(&batch, &p, dt);
+            let out = kernel(&batch, &p, dt, mostly_stuck);
             let (force, shear) = (out.force.scatter(), out.shear.scatter());
             let (ti, tj) = (out.torque_i.scatter(), out.torque_j.scatter());
+            let mut stuck = 0;
             for (l, (x, r)) in cases.iter().enumerate() {
                 let c = sphere_sphere(x[0], x[1], r[0], r[1], x[2], x[3], x[4], x[5]).unwrap();
                 let mut s = x[6];
                 let f = contact_force(&c, &p, &mut s, dt);
+                // stuck: the spring grew by the full -k_t v_t dt (a capped one is reset)
+                let normal = dot(f.force, c.normal);
+                let tangential = sub(f.force, scale(c.normal, normal));
+                let limit = p.friction * (-normal).max(0.0);
+                stuck += (dot(tangential, tangential) < 0.99 * limit * limit) as usize;
                 let bits = |v: [f64; 3]| v.map(f64::to_bits);
                 assert_eq!(bits(force[l]), bits(f.force), "force, lane {l}");
                 assert_eq!(bits(shear[l]), bits(s), "spring, lane {l}");
                 assert_eq!(bits(ti[l]), bits(f.torque_first), "torque i, lane {l}");
                 assert_eq!(bits(tj[l]), bits(f.torque_second), "torque j, lane {l}");
             }
+            all_stuck += (stuck == LANES) as usize;
+        }
+        all_stuck
+    }
+
+    /// [`check_kernel`] for both tangential models, both cap settings, fast contacts (some
+    /// batches with a sliding lane: the cap is checked) and slow ones (every lane sticks: the
+    /// skipped cap is checked).
+    fn check_all<T: Lanes>() {
+        for mindlin in [true, false] {
+            for mostly_stuck in [false, true] {
+                let fast = check_kernel::<T>(mindlin, 1.0, mostly_stuck);
+                assert!(fast < 490, "{fast} of 500 fast batches stuck in every lane");
+                let slow = check_kernel::<T>(mindlin, 0.01, mostly_stuck);
+                assert!(
+                    slow > 450,
+                    "only {slow} of 500 slow batches stuck in every lane"
+                );
+            }
         }
     }
 
     #[test]
     fn portable_kernel_matches_the_scalar_contact_law_bit_for_bit() {
-        check_kernel::<Portable>(true);
-        check_kernel::<Portable>(false);
+        check_all::<Portable>();
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn check_avx() {
-        check_kernel::<Avx>(true);
-        check_kernel::<Avx>(false);
+        check_all::<Avx>();
     }
 
     #[test]
