@@ -415,3 +415,40 @@ fn many_far_walls_change_nothing() {
     assert_eq!(with_box.velocity, many.velocity);
     assert_eq!(with_box.spin, many.spin);
 }
+
+#[test]
+fn spheres_leaving_the_keep_region_are_removed_at_the_step_they_cross_it() {
+    // free spheres (no walls, no gravity, 5 cm apart: no contacts) flying +x at 0.5-1.6 m/s
+    // from 0-0.22 m towards the region's face at x = 0.3 m: most start many skins away (the
+    // drift then tests them only once they come near it); each must be removed at the step
+    // its centre crosses the face. A removal is recorded with the time at the start of the
+    // step whose drift took the centre out: t in (t_cross - dt, t_cross], here with one more
+    // step of slack on each side for round-off in the summed positions.
+    let c = table(0.8, [0.4; 3]);
+    let (end, n, dt) = (0.3, 12, 1e-5);
+    let mut particles = Particles::default();
+    let mut crossing = Vec::new();
+    for k in 0..n {
+        let (x, v) = (0.02 * k as f64, 0.5 + 0.1 * k as f64);
+        particles.push(k as u32, [x, 0.1, 0.05 * k as f64], RADIUS, DENSITY);
+        particles.velocity[k] = [v, 0.0, 0.0];
+        crossing.push((end - x) / v);
+    }
+    let keep = EngineSettings {
+        keep_region: Some([[-1.0; 3], [end, 1.0, 1.0]]),
+        ..settings(dt, [0.0; 3])
+    };
+    let mut sim = Simulation::new(particles, vec![], c, keep).unwrap();
+    while !sim.is_empty() {
+        sim.run_steps(100).unwrap();
+        assert!(sim.time < 1.0, "{} spheres never left", sim.len());
+    }
+    assert_eq!(sim.removed.len(), n);
+    for &(id, t) in &sim.removed {
+        let t_cross = crossing[id as usize];
+        assert!(
+            t > t_cross - 2.0 * dt && t <= t_cross + dt,
+            "sphere {id} removed at {t} s, crossed at {t_cross} s"
+        );
+    }
+}

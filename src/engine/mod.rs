@@ -170,6 +170,10 @@ pub struct Simulation {
     /// Set by the kick/drift pass when the list must be rebuilt.
     #[serde(skip)]
     rebuild_due: bool,
+    /// The first slot the drift tests against the keep region, and the region it was found
+    /// for at the last rebuild (see [`keep_test_from`]); (0, _) tests every slot.
+    #[serde(skip)]
+    keep_test: (usize, Option<[[f64; 3]; 2]>),
     /// Set when the last pass already did the next step's kick and drift.
     #[serde(skip)]
     drifted: bool,
@@ -224,6 +228,7 @@ impl Simulation {
             near_for: None,
             mass: Vec::new(),
             rebuild_due: false,
+            keep_test: (0, None),
             drifted: false,
             timings: PassTimes::default(),
         })
@@ -372,8 +377,22 @@ impl Simulation {
         self.mass.clear();
         self.mass
             .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));
+        let keep = self.settings.keep_region;
+        let from = keep.map_or(0, |k| {
+            keep_test_from(&self.neighbors.reference, k, self.neighbors.skin)
+        });
+        self.keep_test = (from, keep);
         self.rebuild_due = false;
         self.near_for = None;
+    }
+
+    /// The first slot the drift must test against the keep region (0 unless the last rebuild
+    /// found it for the current region).
+    fn keep_from(&self) -> usize {
+        match self.keep_test {
+            (from, region) if region == self.settings.keep_region => from,
+            _ => 0,
+        }
     }
 
     /// Marks for every sphere the walls that can touch it before the next rebuild: active
@@ -493,6 +512,7 @@ impl Simulation {
         let clock = std::time::Instant::now();
 
         let n_walls = self.walls.len().max(1);
+        let keep_from = self.keep_from();
         let Particles {
             position,
             radius,
@@ -514,7 +534,8 @@ impl Simulation {
             }));
         let reference = &self.neighbors.reference;
         let skin = self.neighbors.skin;
-        let next = drift_next.then(|| DriftSettings::new(&self.settings, skin, reference, n));
+        let next =
+            drift_next.then(|| DriftSettings::new(&self.settings, skin, reference, n, keep_from));
         let stale = next.is_some_and(|s| s.stale);
         let ctx = Gather {
             walls: &self.walls,
@@ -596,9 +617,11 @@ impl Simulation {
     /// or left the keep region): an OR over spheres, so independent of the thread count.
     fn kick_drift(&mut self) {
         let threads = self.team_size();
+        let keep_from = self.keep_from();
         let p = &mut self.particles;
         let reference = &self.neighbors.reference;
-        let next = DriftSettings::new(&self.settings, self.neighbors.skin, reference, p.len());
+        let skin = self.neighbors.skin;
+        let next = DriftSettings::new(&self.settings, skin, reference, p.len(), keep_from);
         self.rebuild_due |= next.stale;
         let ctx = Drift {
             next,
@@ -873,20 +896,47 @@ struct DriftSettings<'a> {
     /// Square of the displacement that makes a rebuild due (m^2).
     limit: f64,
     keep: Option<[[f64; 3]; 2]>,
+    /// The first slot tested against `keep` (see [`keep_test_from`]).
+    keep_from: usize,
+}
+
+/// The first slot whose sphere may leave the keep region `keep` ([min, max], m) before a
+/// rebuild is due: every sphere in a slot before it has its centre at the last rebuild
+/// (`reference`) more than half the skin `skin` (m), plus 0.1 % for round-off, inside every
+/// face, so that leaving the region would first move it more than half the skin, which makes
+/// a rebuild due anyway. The drift tests only the slots from here on: the same decisions,
+/// without the six comparisons per sphere where none can matter (in the flume only spheres
+/// near the outlet are tested, and they come last in cell order).
+fn keep_test_from(reference: &[[f64; 3]], keep: [[f64; 3]; 2], skin: f64) -> usize {
+    let [lo, hi] = keep;
+    let margin = 0.5 * skin * 1.001;
+    reference
+        .iter()
+        .position(|x| !(0..3).all(|a| x[a] - lo[a] > margin && hi[a] - x[a] > margin))
+        .unwrap_or(reference.len())
 }
 
 impl<'a> DriftSettings<'a> {
     /// The settings of `settings` with Verlet skin `skin` (m) and the centres at the last
-    /// rebuild `reference` (used only if it has `n` entries).
-    fn new(settings: &EngineSettings, skin: f64, reference: &'a [[f64; 3]], n: usize) -> Self {
+    /// rebuild `reference` (used only if it has `n` entries), testing the keep region from
+    /// slot `keep_from` on.
+    fn new(
+        settings: &EngineSettings,
+        skin: f64,
+        reference: &'a [[f64; 3]],
+        n: usize,
+        keep_from: usize,
+    ) -> Self {
         let dt = settings.time_step;
+        let stale = reference.len() != n;
         DriftSettings {
             half: 0.5 * dt,
             dt,
-            stale: reference.len() != n,
-            reference: if reference.len() == n { reference } else { &[] },
+            stale,
+            reference: if stale { &[] } else { reference },
             limit: 0.25 * skin * skin,
             keep: settings.keep_region,
+            keep_from: if stale { 0 } else { keep_from },
         }
     }
 
@@ -921,7 +971,7 @@ impl<'a> DriftSettings<'a> {
             let d2 = dot(d, d);
             due |= (d2 > self.limit) | d2.is_nan();
         }
-        if let Some([lo, hi]) = self.keep {
+        if let (Some([lo, hi]), true) = (self.keep, slot >= self.keep_from) {
             for a in 0..3 {
                 due |= !(x[a] >= lo[a] && x[a] <= hi[a]);
             }
