@@ -86,7 +86,10 @@ impl NeighborList {
             grid.cell_items[fill[c as usize] as usize] = k as u32;
             fill[c as usize] += 1;
         }
-        // pairs: every sphere against spheres of higher slot in the 27 surrounding cells
+        // pairs: every sphere against spheres of higher slot in the 27 surrounding cells; when
+        // the slots are in cell order (as after `spatial_order` with this cell size) those lie
+        // only in the sphere's own cell and the 13 cells after it in cell order
+        let in_cell_order = grid.cell_of.windows(2).all(|w| w[0] <= w[1]);
         self.pairs.clear();
         for i in 0..n {
             let pi = particles.position[i];
@@ -94,6 +97,9 @@ impl NeighborList {
             for dx in -1..=1i64 {
                 for dy in -1..=1i64 {
                     for dz in -1..=1i64 {
+                        if in_cell_order && (dx, dy, dz) < (0, 0, 0) {
+                            continue;
+                        }
                         let c = [ci[0] + dx, ci[1] + dy, ci[2] + dz];
                         if (0..3).any(|a| c[a] < 0 || c[a] >= dims[a] as i64) {
                             continue;
@@ -192,8 +198,10 @@ pub fn spatial_order(particles: &Particles, cell: f64) -> Vec<u32> {
         let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
         (c[0] * dims[1] + c[1]) * dims[2] + c[2]
     };
+    let keys: Vec<usize> = particles.position.iter().map(|&p| key(p)).collect();
     let mut order: Vec<u32> = (0..particles.len() as u32).collect();
-    order.sort_by_key(|&k| (key(particles.position[k as usize]), k));
+    // (key, slot) pairs are distinct: an unstable sort gives the one order
+    order.sort_unstable_by_key(|&k| (keys[k as usize], k));
     order
 }
 
@@ -239,5 +247,44 @@ mod tests {
         let q_ids = q.id.clone();
         nl.rebuild(&q, &q_ids, &mut grid);
         assert_eq!(nl.shear[0], [0.0; 3]);
+    }
+
+    #[test]
+    fn the_list_is_every_pair_within_reach_whether_or_not_slots_are_in_cell_order() {
+        // 400 spheres of two sizes in a 0.2 m box: the list must equal the brute-force one,
+        // in random slot order (27-cell search) and in cell order (own and later cells only)
+        let mut rng = crate::rng::SplitMix64::new(11);
+        let mut p = Particles::default();
+        for id in 0..400u32 {
+            let x = [0, 1, 2].map(|_| 0.2 * rng.uniform());
+            p.push(id, x, if id % 3 == 0 { 0.006 } else { 0.008 }, 2540.0);
+        }
+        let skin = 0.0016;
+        let brute = |p: &Particles| {
+            let mut pairs = Vec::new();
+            for i in 0..p.len() {
+                for j in i + 1..p.len() {
+                    let reach = p.radius[i] + p.radius[j] + skin;
+                    let d = sub(p.position[j], p.position[i]);
+                    if dot(d, d) < reach * reach {
+                        pairs.push(Pair {
+                            i: i as u32,
+                            j: j as u32,
+                        });
+                    }
+                }
+            }
+            pairs
+        };
+        let mut grid = Grid::default();
+        let mut nl = NeighborList::new(skin);
+        nl.rebuild(&p, &p.id.clone(), &mut grid);
+        assert_eq!(nl.pairs, brute(&p));
+        assert!(nl.pairs.len() > 100, "only {} pairs", nl.pairs.len());
+        let order = spatial_order(&p, 2.0 * 0.008 + skin);
+        let ids = p.id.clone();
+        p.permute(&order);
+        nl.rebuild(&p, &ids, &mut grid);
+        assert_eq!(nl.pairs, brute(&p));
     }
 }
