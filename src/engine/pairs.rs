@@ -736,7 +736,7 @@ mod tests {
                 let c = sphere_sphere(x[0], x[1], r[0], r[1], x[2], x[3], x[4], x[5]).unwrap();
                 let mut s = x[6];
                 let f = contact_force(&c, &p, &mut s, dt);
-                // stuck: the spring grew by the full -k_t v_t dt (a capped one is reset)
+                // stuck: the tangential force below the Coulomb cap (a capped one equals it)
                 let normal = dot(f.force, c.normal);
                 let tangential = sub(f.force, scale(c.normal, normal));
                 let limit = p.friction * (-normal).max(0.0);
