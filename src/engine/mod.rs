@@ -568,14 +568,14 @@ impl Simulation {
             })
         } else {
             let cuts = &self.slot_cuts;
-            let mut position = split_at_cuts(position, cuts, 1).into_iter();
-            let mut force = split_at_cuts(force, cuts, 1).into_iter();
-            let mut torque = split_at_cuts(torque, cuts, 1).into_iter();
-            let mut velocity = split_at_cuts(velocity, cuts, 1).into_iter();
-            let mut spin = split_at_cuts(spin, cuts, 1).into_iter();
-            let mut wall_shear = split_at_cuts(&mut self.wall_shear, cuts, n_walls).into_iter();
-            let mut sum_force = split_at_cuts(&mut self.sum_force, cuts, 1).into_iter();
-            let mut sum_torque = split_at_cuts(&mut self.sum_torque, cuts, 1).into_iter();
+            let mut position = split_at_cuts(position, cuts, 1);
+            let mut force = split_at_cuts(force, cuts, 1);
+            let mut torque = split_at_cuts(torque, cuts, 1);
+            let mut velocity = split_at_cuts(velocity, cuts, 1);
+            let mut spin = split_at_cuts(spin, cuts, 1);
+            let mut wall_shear = split_at_cuts(&mut self.wall_shear, cuts, n_walls);
+            let mut sum_force = split_at_cuts(&mut self.sum_force, cuts, 1);
+            let mut sum_torque = split_at_cuts(&mut self.sum_torque, cuts, 1);
             let parts: Vec<GatherPart> = cuts[..cuts.len() - 1]
                 .iter()
                 .filter_map(|&first| {
@@ -851,16 +851,19 @@ pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
 }
 
 /// Splits `v` into consecutive pieces at the slot boundaries `cuts` (first 0, last v.len()
-/// or beyond, scaled by `per_slot` items per slot).
-fn split_at_cuts<'a, T>(mut v: &'a mut [T], cuts: &[usize], per_slot: usize) -> Vec<&'a mut [T]> {
-    let mut parts = Vec::with_capacity(cuts.len());
-    for w in cuts.windows(2) {
+/// or beyond, scaled by `per_slot` items per slot), one piece per part, without allocating
+/// (it runs before every pass on more than one thread).
+fn split_at_cuts<'a, T>(
+    mut v: &'a mut [T],
+    cuts: &'a [usize],
+    per_slot: usize,
+) -> impl Iterator<Item = &'a mut [T]> + 'a {
+    cuts.windows(2).map(move |w| {
         let len = ((w[1] - w[0]) * per_slot).min(v.len());
-        let (part, rest) = v.split_at_mut(len);
-        parts.push(part);
+        let (part, rest) = std::mem::take(&mut v).split_at_mut(len);
         v = rest;
-    }
-    parts
+        part
+    })
 }
 
 /// Contact of a sphere with an active wall, approached from the wall's front side.
