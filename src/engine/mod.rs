@@ -643,7 +643,6 @@ impl Simulation {
             }
             let due = std::sync::atomic::AtomicBool::new(false);
             let parts: Vec<_> = split_at_cuts(&mut p.position, cuts, 1)
-                .into_iter()
                 .zip(split_at_cuts(&mut p.velocity, cuts, 1))
                 .zip(split_at_cuts(&mut p.spin, cuts, 1))
                 .zip(cuts.iter())
