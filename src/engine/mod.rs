@@ -1082,13 +1082,25 @@ struct Gather<'a> {
 /// Sphere-wall contacts collected before a kernel run.
 const WALL_HITS: usize = 128;
 
-/// A touching sphere-wall pair of the gather pass: sphere (index in the chunk), wall, and the
-/// wall's point nearest the centre (m).
-#[derive(Debug, Clone, Copy, Default)]
+/// A touching sphere-wall pair of the gather pass: sphere (index in the chunk), wall, the
+/// wall's pair kind, and the wall's point nearest the centre (m).
+#[derive(Debug, Clone, Copy)]
 struct WallHit {
     sphere: u32,
     wall: u32,
+    kind: PairKind,
     point: [f64; 3],
+}
+
+impl Default for WallHit {
+    fn default() -> Self {
+        WallHit {
+            sphere: 0,
+            wall: 0,
+            kind: PairKind::SphereWall,
+            point: [0.0; 3],
+        }
+    }
 }
 
 /// Counts the gather work of the blocks of a part of the slots `first..end` (spheres + 4 x
@@ -1248,13 +1260,15 @@ impl Gather<'_> {
                     let height = dot(sub(pos, plane.origin), plane.normal);
                     // inactive walls have an infinite offset and never touch
                     if height < r && height > plane.floor {
-                        let point = self.walls[plane.wall].closest_point(pos);
+                        let wall = &self.walls[plane.wall];
+                        let point = wall.closest_point(pos);
                         let d = sub(point, pos);
                         let d2 = dot(d, d);
                         if d2 < r * r && d2 != 0.0 {
                             hits[count] = WallHit {
                                 sphere: end as u32,
                                 wall: w as u32,
+                                kind: wall.kind,
                                 point,
                             };
                             count += 1;
@@ -1358,7 +1372,7 @@ impl Gather<'_> {
             let mut m = 0;
             for (h, hit) in hits.iter().enumerate() {
                 of_kind[m] = h;
-                m += (self.walls[self.planes[hit.wall as usize].wall].kind == kind) as usize;
+                m += (hit.kind == kind) as usize;
             }
             let params = self.contact.get(kind);
             for batch in of_kind[..m].chunks(LANES) {
