@@ -971,7 +971,8 @@ impl<'a> DriftSettings<'a> {
         if let Some(r) = self.reference.get(slot) {
             let d = sub(x, *r);
             let d2 = dot(d, d);
-            due |= (d2 > self.limit) | d2.is_nan();
+            // beyond the limit, or not a number
+            due |= !(d2 <= self.limit);
         }
         if let (Some([lo, hi]), true) = (self.keep, slot >= self.keep_from) {
             for a in 0..3 {
