@@ -966,6 +966,8 @@ impl<'a> DriftSettings<'a> {
     /// True if the sphere in `slot`, now at `x`, makes a rebuild due: it moved more than half
     /// the skin since the last rebuild (or its centre is not a number) or left the keep region.
     #[inline(always)]
+    // `!(d2 <= limit)` on purpose: one comparison that is also true for a NaN
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     fn rebuild_due(&self, slot: usize, x: [f64; 3]) -> bool {
         let mut due = false;
         if let Some(r) = self.reference.get(slot) {
