@@ -403,16 +403,23 @@ pub fn fast_cbrt(x: f64) -> f64 {
 /// Added to a third of the bit pattern in [`cbrt_guess`] (W. Kahan's cube-root bit trick).
 pub const CBRT_MAGIC: u64 = 0x2A9F_7893_782D_A1CE;
 
-/// First guess of the cube root of a positive normal `x`: a third of its bit pattern plus
-/// [`CBRT_MAGIC`] (relative error under 3.2 %). The third is taken in floating point on the
-/// top 53 bits (exact conversions through 2^52), so that the vector kernel
-/// ([`crate::engine::lanes`]) computes the same bits with the same operations.
+/// First guess of the cube root of a positive normal `x`: a third of its bit pattern (rounded
+/// to the nearest integer) plus [`CBRT_MAGIC`] (relative error under 3.2 %). The third is
+/// taken in floating point on the top bits n = bits >> 11 (exact conversions through 2^52), as
+/// n * fl(1/3) rounded to an integer through 2^52: a multiplication, shorter than a division
+/// in the kernel's dependency chain. For x < 2^513 (n < 1.5 * 2^51, every force this code
+/// meets) it equals the correctly rounded n / 3: fl(1/3) is low by 2^-54 of itself, so the
+/// product is low by under n / 3 * 2^-54 < 1/16 before its own rounding (half an ulp, at most
+/// 1/16 below 2^50), an error under 1/8, while n / 3 (a whole number and 0, 1/3 or 2/3) lies
+/// at least 1/6 from the nearest half-integer. Above, the two may
+/// differ by one (a test checks both claims), which moves the guess by 2^-41 of itself. The
+/// vector kernel ([`crate::engine::lanes`]) computes the same bits with the same operations.
 #[inline(always)]
 pub fn cbrt_guess(x: f64) -> f64 {
     const TWO52: f64 = 4_503_599_627_370_496.0;
     let high = x.to_bits() >> 11;
     let as_float = f64::from_bits(high | TWO52.to_bits()) - TWO52;
-    let third = as_float / 3.0 + TWO52;
+    let third = as_float * (1.0 / 3.0) + TWO52;
     let q = third.to_bits().wrapping_sub(TWO52.to_bits());
     f64::from_bits((q << 11).wrapping_add(CBRT_MAGIC))
 }
@@ -562,6 +569,32 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn cbrt_guess_third_by_multiplication_is_the_rounded_third_below_2_pow_513() {
+        const TWO52: f64 = 4_503_599_627_370_496.0;
+        let third = |n: u64| (n as f64 * (1.0 / 3.0) + TWO52).to_bits() - TWO52.to_bits();
+        let exact = |n: u64| (n + 1) / 3; // n / 3 rounded to nearest (never a tie)
+        let mut rng = crate::rng::SplitMix64::new(11);
+        let mut above = 0;
+        for exponent in 1u64..2047 {
+            for k in 0..2000u64 {
+                let mantissa = match k {
+                    0..=99 => k,
+                    100..=199 => (1 << 52) - 1 - (k - 100),
+                    _ => (rng.uniform() * (1u64 << 52) as f64) as u64,
+                };
+                let n = ((exponent << 52) | mantissa) >> 11;
+                if exponent < 1536 {
+                    assert_eq!(third(n), exact(n), "exponent {exponent}, n = {n}");
+                } else {
+                    above += (third(n) != exact(n)) as usize;
+                }
+            }
+        }
+        // the bound is needed: above 2^513 the product rounds the other way now and then
+        assert!(above > 0);
     }
 
     #[test]

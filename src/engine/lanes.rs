@@ -314,8 +314,8 @@ mod avx {
     }
 
     /// contact::cbrt_guess of four lanes, with the same steps: (bits >> 11) to f64 exactly
-    /// via the 2^52 trick, divide by 3, round to an integer via 2^52 again, shift back, add
-    /// the magic constant.
+    /// via the 2^52 trick, multiply by 1/3, round to an integer via 2^52 again, shift back,
+    /// add the magic constant.
     #[inline(always)]
     fn cbrt_guess4(x: __m256d) -> __m256d {
         // SAFETY: see the module doc.
@@ -327,7 +327,7 @@ mod avx {
                 _mm256_castsi256_pd(_mm256_or_si256(high, two52_bits)),
                 two52,
             );
-            let third = _mm256_add_pd(_mm256_div_pd(as_float, _mm256_set1_pd(3.0)), two52);
+            let third = _mm256_add_pd(_mm256_mul_pd(as_float, _mm256_set1_pd(1.0 / 3.0)), two52);
             let q = _mm256_sub_epi64(_mm256_castpd_si256(third), two52_bits);
             let bits = _mm256_add_epi64(
                 _mm256_slli_epi64::<11>(q),
