@@ -363,7 +363,6 @@ impl Simulation {
         let cell =
             2.0 * self.particles.radius.iter().copied().fold(0.0, f64::max) + self.neighbors.skin;
         let order = neighbor::spatial_order(&self.particles, cell.max(1e-9));
-        let ids_before_sort = self.particles.id.clone();
         self.particles.permute(&order);
         let old_wall = std::mem::take(&mut self.wall_shear);
         self.wall_shear.reserve(old_wall.len());
@@ -373,7 +372,7 @@ impl Simulation {
                 .extend_from_slice(&old_wall[k * n_walls..(k + 1) * n_walls]);
         }
         self.neighbors
-            .rebuild(&self.particles, &ids_before_sort, &mut self.grid);
+            .rebuild(&self.particles, &order, &mut self.grid);
         self.mass.clear();
         self.mass
             .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));

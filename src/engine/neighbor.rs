@@ -2,7 +2,8 @@
 //! rebuilt when some sphere has moved more than half the skin.
 //!
 //! Contact history lives in a flat array parallel to the pair list; a rebuild carries it
-//! over to the new list by sphere ids (a sorted search at rebuild time, nothing in the step).
+//! over to the new list by the spheres' slots in the old one (a short search per new pair at
+//! rebuild time, nothing in the step).
 
 use super::state::{dot, sub, Particles};
 use serde::{Deserialize, Serialize};
@@ -37,6 +38,9 @@ pub struct Grid {
     cell_of: Vec<u32>,
     cell_start: Vec<u32>,
     cell_items: Vec<u32>,
+    /// The old list's touching pairs by first slot: row i is `history[history_start[i]..]`.
+    history_start: Vec<u32>,
+    history: Vec<(u32, [f64; 3])>,
 }
 
 impl NeighborList {
@@ -48,10 +52,11 @@ impl NeighborList {
         }
     }
 
-    /// Rebuilds the pair list for the current positions, carrying contact history over by id.
-    /// `old_ids` are the sphere ids of the slots the current list refers to.
-    pub fn rebuild(&mut self, particles: &Particles, old_ids: &[u32], grid: &mut Grid) {
-        let history = self.history_by_id(old_ids);
+    /// Rebuilds the pair list for the current positions, carrying contact history over:
+    /// `old_slot[s]` is the slot in the current list of the sphere now in slot `s` (u32::MAX
+    /// for a sphere not in it).
+    pub fn rebuild(&mut self, particles: &Particles, old_slot: &[u32], grid: &mut Grid) {
+        self.index_history(grid);
         let n = particles.len();
         let max_radius = particles.radius.iter().copied().fold(0.0, f64::max);
         let cell = (2.0 * max_radius + self.skin).max(1e-9);
@@ -88,36 +93,42 @@ impl NeighborList {
         }
         // pairs: every sphere against spheres of higher slot in the 27 surrounding cells; when
         // the slots are in cell order (as after `spatial_order` with this cell size) those lie
-        // only in the sphere's own cell and the 13 cells after it in cell order
+        // only in the sphere's own cell and the 13 cells after it in cell order. The cells of
+        // one (dx, dy) column next to each other in z are one run of `cell_items`.
         let in_cell_order = grid.cell_of.windows(2).all(|w| w[0] <= w[1]);
         self.pairs.clear();
         for i in 0..n {
             let pi = particles.position[i];
+            let ri = particles.radius[i];
             let ci = cell_index(pi);
             for dx in -1..=1i64 {
                 for dy in -1..=1i64 {
-                    for dz in -1..=1i64 {
-                        if in_cell_order && (dx, dy, dz) < (0, 0, 0) {
-                            continue;
-                        }
-                        let c = [ci[0] + dx, ci[1] + dy, ci[2] + dz];
-                        if (0..3).any(|a| c[a] < 0 || c[a] >= dims[a] as i64) {
-                            continue;
-                        }
-                        let f = flat(c);
-                        let range = grid.cell_start[f] as usize..grid.cell_start[f + 1] as usize;
-                        for &j in &grid.cell_items[range] {
-                            if (j as usize) <= i {
-                                continue;
-                            }
-                            let reach =
-                                particles.radius[i] + particles.radius[j as usize] + self.skin;
-                            let d = sub(particles.position[j as usize], pi);
-                            if dot(d, d) < reach * reach {
-                                self.pairs.push(Pair { i: i as u32, j });
-                            }
-                        }
+                    // in cell order: the own column from the own cell on, and later columns
+                    let dz_from = match (in_cell_order, (dx, dy).cmp(&(0, 0))) {
+                        (true, std::cmp::Ordering::Less) => continue,
+                        (true, std::cmp::Ordering::Equal) => 0,
+                        _ => -1,
+                    };
+                    let (cx, cy) = (ci[0] + dx, ci[1] + dy);
+                    if cx < 0 || cx >= dims[0] as i64 || cy < 0 || cy >= dims[1] as i64 {
+                        continue;
                     }
+                    let z_lo = (ci[2] + dz_from).max(0);
+                    let z_hi = (ci[2] + 1).min(dims[2] as i64 - 1);
+                    let first = grid.cell_start[flat([cx, cy, z_lo])] as usize;
+                    let end = grid.cell_start[flat([cx, cy, z_hi]) + 1] as usize;
+                    let run = &grid.cell_items[first..end];
+                    // every sphere of the run written, only those in reach kept (no branch)
+                    let base = self.pairs.len();
+                    self.pairs.resize(base + run.len(), Pair { i: 0, j: 0 });
+                    let mut kept = base;
+                    for &j in run {
+                        let reach = ri + particles.radius[j as usize] + self.skin;
+                        let d = sub(particles.position[j as usize], pi);
+                        self.pairs[kept] = Pair { i: i as u32, j };
+                        kept += ((j as usize > i) & (dot(d, d) < reach * reach)) as usize;
+                    }
+                    self.pairs.truncate(kept);
                 }
             }
         }
@@ -125,21 +136,30 @@ impl NeighborList {
         // depends only on slots
         self.pairs
             .sort_unstable_by_key(|p| ((p.i as u64) << 32) | p.j as u64);
-        // carry history over by id
+        // carry history over: the pair's spheres in the old list, the spring as the force on
+        // the new first sphere
+        let history = |i: u32| {
+            let old = old_slot.get(i as usize).copied().unwrap_or(u32::MAX) as usize;
+            (old, grid.history_start.get(old..old + 2))
+        };
         self.shear.clear();
         self.shear.extend(self.pairs.iter().map(|p| {
-            let (a, b) = (particles.id[p.i as usize], particles.id[p.j as usize]);
-            let key = (a.min(b), a.max(b));
-            match history.binary_search_by_key(&key, |h| (h.0, h.1)) {
-                Ok(k) => {
-                    let s = history[k].2;
-                    if a < b {
-                        s
-                    } else {
-                        [-s[0], -s[1], -s[2]]
-                    }
-                }
-                Err(_) => [0.0; 3],
+            let ((oi, row_i), (oj, row_j)) = (history(p.i), history(p.j));
+            let (row, other, flip) = if oi < oj {
+                (row_i, oj, false)
+            } else {
+                (row_j, oi, true)
+            };
+            let Some(&[start, end]) = row else {
+                return [0.0; 3];
+            };
+            let found = grid.history[start as usize..end as usize]
+                .iter()
+                .find(|h| h.0 as usize == other);
+            match found {
+                Some(&(_, s)) if flip => [-s[0], -s[1], -s[2]],
+                Some(&(_, s)) => s,
+                None => [0.0; 3],
             }
         }));
         self.reference.clear();
@@ -147,24 +167,23 @@ impl NeighborList {
         self.rebuilds += 1;
     }
 
-    /// (smaller id, larger id, shear oriented as the force on the smaller id) of touching pairs.
-    fn history_by_id(&self, ids: &[u32]) -> Vec<(u32, u32, [f64; 3])> {
-        let mut h: Vec<(u32, u32, [f64; 3])> = self
-            .pairs
-            .iter()
-            .zip(&self.shear)
-            .filter(|(_, s)| s[0] != 0.0 || s[1] != 0.0 || s[2] != 0.0)
-            .map(|(p, s)| {
-                let (a, b) = (ids[p.i as usize], ids[p.j as usize]);
-                if a < b {
-                    (a, b, *s)
-                } else {
-                    (b, a, [-s[0], -s[1], -s[2]])
-                }
-            })
-            .collect();
-        h.sort_unstable_by_key(|x| (x.0, x.1));
-        h
+    /// Indexes the touching pairs of the current list (a spring not all zeros) by first slot
+    /// into `grid` (the pairs are sorted by (i, j), so each row is in order of j).
+    fn index_history(&self, grid: &mut Grid) {
+        let held = |s: &[f64; 3]| s[0] != 0.0 || s[1] != 0.0 || s[2] != 0.0;
+        let rows = self.pairs.last().map_or(0, |p| p.i as usize + 1);
+        grid.history_start.clear();
+        grid.history_start.resize(rows + 1, 0);
+        grid.history.clear();
+        for (p, s) in self.pairs.iter().zip(&self.shear) {
+            if held(s) {
+                grid.history_start[p.i as usize + 1] += 1;
+                grid.history.push((p.j, *s));
+            }
+        }
+        for i in 0..rows {
+            grid.history_start[i + 1] += grid.history_start[i];
+        }
     }
 }
 
@@ -209,6 +228,19 @@ pub fn spatial_order(particles: &Particles, cell: f64) -> Vec<u32> {
 mod tests {
     use super::*;
 
+    /// The old slot of each sphere of `now`, found by id in `old_ids`.
+    fn by_id(old_ids: &[u32], now: &Particles) -> Vec<u32> {
+        now.id
+            .iter()
+            .map(|id| {
+                old_ids
+                    .iter()
+                    .position(|o| o == id)
+                    .map_or(u32::MAX, |k| k as u32)
+            })
+            .collect()
+    }
+
     fn three() -> Particles {
         let mut p = Particles::default();
         for (id, x) in [(10u32, 0.0), (20, 0.0159), (30, 0.05)] {
@@ -221,7 +253,7 @@ mod tests {
     fn each_pair_once_within_the_skin() {
         let p = three();
         let mut nl = NeighborList::new(0.002);
-        nl.rebuild(&p, &p.id.clone(), &mut Grid::default());
+        nl.rebuild(&p, &[], &mut Grid::default());
         assert_eq!(nl.pairs, vec![Pair { i: 0, j: 1 }]);
     }
 
@@ -231,12 +263,12 @@ mod tests {
         let ids = p.id.clone();
         let mut nl = NeighborList::new(0.002);
         let mut grid = Grid::default();
-        nl.rebuild(&p, &ids, &mut grid);
+        nl.rebuild(&p, &[], &mut grid);
         nl.shear[0] = [0.0, 1.5, -2.0]; // force on id 10 from id 20
                                         // reorder the slots: id 20 now comes first, so the pair is (20, 10)
         let mut q = p.clone();
         q.permute(&[1, 0, 2]);
-        nl.rebuild(&q, &ids, &mut grid);
+        nl.rebuild(&q, &by_id(&ids, &q), &mut grid);
         assert_eq!(nl.pairs, vec![Pair { i: 0, j: 1 }]);
         assert_eq!(q.id[0], 20);
         // stored as the force on slot i (id 20): minus the force on id 10
@@ -244,8 +276,7 @@ mod tests {
         // once the contact is gone its history is dropped by the force pass (zeroed) and
         // a zero history is not carried
         nl.shear[0] = [0.0; 3];
-        let q_ids = q.id.clone();
-        nl.rebuild(&q, &q_ids, &mut grid);
+        nl.rebuild(&q, &by_id(&q.id, &q), &mut grid);
         assert_eq!(nl.shear[0], [0.0; 3]);
     }
 
@@ -278,13 +309,13 @@ mod tests {
         };
         let mut grid = Grid::default();
         let mut nl = NeighborList::new(skin);
-        nl.rebuild(&p, &p.id.clone(), &mut grid);
+        nl.rebuild(&p, &[], &mut grid);
         assert_eq!(nl.pairs, brute(&p));
         assert!(nl.pairs.len() > 100, "only {} pairs", nl.pairs.len());
         let order = spatial_order(&p, 2.0 * 0.008 + skin);
         let ids = p.id.clone();
         p.permute(&order);
-        nl.rebuild(&p, &ids, &mut grid);
+        nl.rebuild(&p, &by_id(&ids, &p), &mut grid);
         assert_eq!(nl.pairs, brute(&p));
     }
 }

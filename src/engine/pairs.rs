@@ -810,7 +810,7 @@ mod tests {
             particles.spin[last] = [0, 1, 2].map(|_| 50.0 * (2.0 * rng.uniform() - 1.0));
         }
         let mut nl = NeighborList::new(0.0016);
-        nl.rebuild(&particles, &particles.id.clone(), &mut Grid::default());
+        nl.rebuild(&particles, &[], &mut Grid::default());
         for s in nl.shear.iter_mut() {
             *s = [0, 1, 2].map(|_| 0.01 * (2.0 * rng.uniform() - 1.0));
         }
