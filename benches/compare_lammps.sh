@@ -8,7 +8,9 @@
 #   VENV_DIR   venv holding bin/lmp (default $LAMMPS_VENV or /tmp/lmp); LAMMPS is installed
 #              there with pip if missing (about a minute, about 400 MB)
 # env: FLUMECAL_LAMMPS_DIR (peer folder, default ../shared/peers/lammps from the crate root),
-#      TEND (simulated seconds, default 0.2), CARGO_TARGET_DIR (passed to cargo as usual)
+#      TEND (simulated seconds, default 0.2), FLUMECAL_LAMMPS_SKIN (our Verlet skin as a
+#      fraction of D; default the engine's 0.05, the LAMMPS input's is 0.1), CARGO_TARGET_DIR
+#      (passed to cargo as usual)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv=${1:-${LAMMPS_VENV:-/tmp/lmp}}

@@ -7,7 +7,9 @@
 //!
 //! Env: FLUMECAL_LAMMPS_DIR (folder with settled.data; default ../shared/peers/lammps from the
 //! crate root), FLUMECAL_LAMMPS_TEND (simulated seconds, default 0.2), FLUMECAL_THREADS (rayon
-//! threads, default 1). Run with `cargo bench --bench lammps`.
+//! threads, default 1), FLUMECAL_LAMMPS_SKIN (Verlet skin as a fraction of D; default our
+//! engine's, 0.05; the peer's input uses 0.1, `neighbor 0.0016 bin`). Run with
+//! `cargo bench --bench lammps`.
 
 use flumecal::contact::{
     damping_ratio, oscillator_contact_time, ContactTable, PairKind, PairParams,
@@ -99,7 +101,7 @@ fn hooke(kind: PairKind, effective_mass: f64, gamma_n: f64) -> PairParams {
     }
 }
 
-fn scene(dir: &Path) -> Simulation {
+fn scene(dir: &Path, skin_fraction: f64) -> Simulation {
     let particles = read_data(&dir.join("settled.data"));
     let mass = particles.mass(0);
     let contact = ContactTable {
@@ -150,7 +152,7 @@ fn scene(dir: &Path) -> Simulation {
     let settings = EngineSettings {
         time_step: DT,
         gravity: [9.81 * theta.sin(), -9.81 * theta.cos(), 0.0],
-        skin_fraction: 0.1, // LAMMPS `neighbor 0.0016 bin` = 0.1 D
+        skin_fraction,
         // the LAMMPS box (boundary f f f): atoms past x = 1.0 are lost
         keep_region: Some([[-0.02, -0.005, -0.005], [1.0, 0.8, 0.155]]),
         ..Default::default()
@@ -189,15 +191,19 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1);
+    let skin: f64 = std::env::var("FLUMECAL_LAMMPS_SKIN")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(EngineSettings::default().skin_fraction);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .expect("thread pool");
     pool.install(|| {
-        let mut sim = scene(&dir);
+        let mut sim = scene(&dir, skin);
         let n0 = sim.len();
         println!(
-            "lammps scene: {n0} spheres from {}, dt = {DT:e} s, t_end = {t_end} s, {threads} thread(s)",
+            "lammps scene: {n0} spheres from {}, dt = {DT:e} s, t_end = {t_end} s, skin {skin} D, {threads} thread(s)",
             dir.join("settled.data").display()
         );
         let mut checkpoints = vec![0.1, 0.2];

@@ -1,5 +1,6 @@
 //! Profiling driver: the full-size flume from the bundled packing `data/packings/a19_s1.csv`
-//! at 19 degrees, then N steps (argument 1, default 1000) on the current rayon pool.
+//! at 19 degrees (or argument 2: 24 or 29, from `a24_s101.csv`, `a29_s101.csv`), then N steps
+//! (argument 1, default 1000) on the current rayon pool.
 //! Prints the time per pass, the speed and a digest of the final state (equal digests, equal
 //! states: for checking that a change leaves results bit for bit the same).
 //! For repeatable instruction counts:
@@ -15,8 +16,22 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(1000);
-    let scene = Scene::default();
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/packings/a19_s1.csv");
+    // argument 2: the angle (19 by default: packing a19_s1; 24 or 29: a24_s101, a29_s101)
+    let angle: u32 = std::env::args()
+        .nth(2)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(19);
+    let scene = Scene {
+        angle: angle as f64,
+        ..Scene::default()
+    };
+    let name = match angle {
+        19 => "a19_s1.csv".to_string(),
+        a => format!("a{a}_s101.csv"),
+    };
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data/packings")
+        .join(name);
     let packing = packing::read(&path, &scene).expect("bundled packing");
     let mut sim = simulate::start(&scene, &packing).expect("scene");
     let before = sim.timings;

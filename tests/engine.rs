@@ -332,7 +332,9 @@ fn five_hundred_spheres_settle_in_a_box() {
     )
     .unwrap();
     let mut worst: f64 = 0.0;
-    while sim.time < 0.8 {
+    // the bulk is at rest by 0.5 s; the last rattling spheres come to rest between 0.7 and
+    // 0.85 s depending on the summation order (chaos), so 1 s leaves a margin
+    while sim.time < 1.0 {
         sim.run_steps(500).unwrap();
         worst = worst.max(sim.max_overlap().0);
     }
