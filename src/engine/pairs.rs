@@ -28,8 +28,9 @@ use std::ops::Range;
 use std::sync::atomic::{AtomicU32, Ordering};
 
 /// Slots per block. Fixed, so that the summation order is the same on any thread count.
-/// 512 rather than 256 since 0.3.0: fewer cross pairs, 1.5-2 % faster on one and two threads.
-pub const BLOCK: usize = 512;
+/// 512 would be 1.5-2 % faster on one thread (fewer cross pairs) but 8 % slower on two for the
+/// 2937 spheres of the flume (six blocks split less evenly than twelve).
+pub const BLOCK: usize = 256;
 
 /// Room of the ring of touching pairs found by the scan and not yet evaluated.
 const HITS: usize = 256;
