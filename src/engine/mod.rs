@@ -47,8 +47,8 @@ pub struct EngineSettings {
     pub gravity: [f64; 3],
     /// Verlet skin as a fraction of the largest diameter (-). The default 0.05 was chosen by
     /// timing the full flume (benches/PERFORMANCE.md, sixth session): against 0.1 it has a
-    /// sixth fewer candidate pairs and twice the rebuilds, and runs 3.5-5 % faster at 19 and
-    /// 29 degrees, early and late in the avalanche; 0.03-0.04 were no faster.
+    /// sixth fewer candidate pairs and twice the rebuilds, and runs 1.5-3.5 % faster at 19
+    /// and 29 degrees, early and late in the avalanche; 0.03-0.04 were no faster.
     pub skin_fraction: f64,
     /// Spheres whose centre leaves this box [min, max] (m) are removed; `None` keeps all.
     pub keep_region: Option<[[f64; 3]; 2]>,
