@@ -281,6 +281,53 @@ mod tests {
     }
 
     #[test]
+    fn every_spring_follows_its_pair_through_a_shuffle_of_the_slots() {
+        // 400 spheres in a 0.15 m box, a distinct spring on two pairs in three (the third
+        // touching pair not), then the slots shuffled: each pair of ids keeps its spring,
+        // oriented as the force on its new first sphere, and the springless ones stay zero
+        let mut rng = crate::rng::SplitMix64::new(5);
+        let mut p = Particles::default();
+        for id in 0..400u32 {
+            let x = [0, 1, 2].map(|_| 0.15 * rng.uniform());
+            p.push(1000 + 7 * id, x, 0.008, 2540.0);
+        }
+        let mut grid = Grid::default();
+        let mut nl = NeighborList::new(0.0016);
+        nl.rebuild(&p, &[], &mut grid);
+        assert!(nl.pairs.len() > 200, "only {} pairs", nl.pairs.len());
+        let mut want = std::collections::HashMap::new();
+        for (k, pair) in nl.pairs.iter().enumerate() {
+            let s = if k % 3 == 2 {
+                [0.0; 3]
+            } else {
+                [k as f64, -0.5 * k as f64, 1.0]
+            };
+            nl.shear[k] = s;
+            want.insert((p.id[pair.i as usize], p.id[pair.j as usize]), s);
+        }
+        let mut order: Vec<u32> = (0..p.len() as u32).collect();
+        for k in (1..order.len()).rev() {
+            order.swap(k, (rng.uniform() * (k + 1) as f64) as usize);
+        }
+        let old_ids = p.id.clone();
+        p.permute(&order);
+        nl.rebuild(&p, &by_id(&old_ids, &p), &mut grid);
+        assert_eq!(nl.pairs.len(), want.len());
+        let mut carried = 0;
+        for (pair, s) in nl.pairs.iter().zip(&nl.shear) {
+            let (a, b) = (p.id[pair.i as usize], p.id[pair.j as usize]);
+            let expect = match (want.get(&(a, b)), want.get(&(b, a))) {
+                (Some(w), None) => *w,
+                (None, Some(w)) => w.map(|x| -x),
+                _ => panic!("pair ({a}, {b}) not in the old list exactly once"),
+            };
+            assert_eq!(*s, expect, "({a}, {b})");
+            carried += (*s != [0.0; 3]) as usize;
+        }
+        assert!(carried > 100, "only {carried} springs carried");
+    }
+
+    #[test]
     fn the_list_is_every_pair_within_reach_whether_or_not_slots_are_in_cell_order() {
         // 400 spheres of two sizes in a 0.2 m box: the list must equal the brute-force one,
         // in random slot order (27-cell search) and in cell order (own and later cells only)
