@@ -428,7 +428,8 @@ impl Simulation {
     }
 
     /// After removal, pair slots refer to old slots: rewrite the pair list to the new slots
-    /// dropping pairs with a removed sphere, so history lookup by id keeps working.
+    /// dropping pairs with a removed sphere, so that the rebuild's history carry-over (by the
+    /// spheres' slots in this list) finds the kept pairs.
     fn remap_after_retain(&mut self, keep: &[bool]) {
         let mut new_slot = vec![u32::MAX; keep.len()];
         let mut next = 0u32;
