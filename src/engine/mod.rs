@@ -143,6 +143,12 @@ pub struct Simulation {
     /// Block layout of the pair list (see [`pairs`]).
     #[serde(skip)]
     layout: pairs::Layout,
+    /// Which pairs touched in the last pair pass (see [`pairs::PairSums::masks`]), and the
+    /// layout they were made for.
+    #[serde(skip)]
+    masks: Vec<u16>,
+    #[serde(skip)]
+    masks_for: Option<(u64, usize, usize)>,
     /// Cross lists of the pair pass, and the length of each block's list.
     #[serde(skip)]
     cross: Vec<pairs::Cross>,
@@ -220,6 +226,8 @@ impl Simulation {
             removed_energy: 0.0,
             grid: Grid::default(),
             layout: pairs::Layout::default(),
+            masks: Vec::new(),
+            masks_for: None,
             cross: Vec::new(),
             cross_len: Vec::new(),
             block_cuts: Vec::new(),
@@ -487,6 +495,11 @@ impl Simulation {
         self.cross_len.resize(self.layout.blocks(), [0; 2]);
         self.sum_force.resize(n, [0.0; 3]);
         self.sum_torque.resize(n, [0.0; 3]);
+        if self.masks_for != self.layout.made_for() {
+            // a new list (or a restart): which pairs hold a spring
+            pairs::touch_masks(&self.layout, &nl.shear, &mut self.masks);
+            self.masks_for = self.layout.made_for();
+        }
         let p = &self.particles;
         let pass = pairs::PairPass {
             position: &p.position,
@@ -508,6 +521,7 @@ impl Simulation {
                 cross_len: &mut self.cross_len,
                 force: &mut self.sum_force,
                 torque: &mut self.sum_torque,
+                masks: &mut self.masks,
             },
             block_cuts,
         );

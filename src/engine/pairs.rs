@@ -12,7 +12,9 @@
 //! Within a block a branch-free scan finds the touching pairs, 16 candidates (`SCAN`) at a
 //! time, and after each such stretch every [`LANES`] touching pairs found are evaluated
 //! together (in pair order) by [`kernel`]: the scan's loads then run while the kernel's long
-//! chains of dependent arithmetic wait on each other. The kernel mirrors
+//! chains of dependent arithmetic wait on each other. A 16-bit mask per stretch remembers
+//! which of its pairs touched in the last pass, so that the scan finds the contacts that have
+//! opened (and forgets their springs) without reading every candidate's spring. The kernel mirrors
 //! [`super::forces::sphere_sphere`] and [`super::forces::contact_force`] operation for
 //! operation over lane arrays that the compiler maps to SIMD instructions (AVX2 where the CPU
 //! has it, chosen at run time; the same IEEE operations either way, so results do not depend
@@ -38,6 +40,8 @@ const HITS: usize = 256;
 /// Candidate pairs scanned between two kernel batches: the scan's loads then run in the
 /// shadow of the kernel's long chains of dependent arithmetic.
 const SCAN: usize = 16;
+// a stretch's touch mask is a u16
+const _: () = assert!(SCAN <= 16);
 
 /// How far a block has filled its cross lists: entries for spheres before `part_end` (the
 /// end of the block's part of the slots, see [`Layout::cuts`]) from the front of its room,
@@ -76,6 +80,9 @@ pub struct Layout {
     slots_below: usize,
     /// Block b's pairs are `pairs[pair_start[b]..pair_start[b + 1]]`.
     pair_start: Vec<u32>,
+    /// Block b's touch masks (one per stretch of [`SCAN`] candidates) are
+    /// `masks[mask_start[b]..mask_start[b + 1]]`.
+    mask_start: Vec<u32>,
     /// Block b's cross lists have room `cross_start[b]..cross_start[b + 1]` (one entry per
     /// candidate cross pair; see [`PairSums::cross_len`] for how the touching ones fill it).
     pub cross_start: Vec<u32>,
@@ -120,6 +127,7 @@ impl Clone for Layout {
             made_for: self.made_for,
             slots_below: self.slots_below,
             pair_start: self.pair_start.clone(),
+            mask_start: self.mask_start.clone(),
             cross_start: self.cross_start.clone(),
             cost: copy(&self.cost),
             gather_cost: copy(&self.gather_cost),
@@ -131,6 +139,16 @@ impl Layout {
     /// Room of all cross lists (candidate cross pairs).
     pub fn cross_count(&self) -> usize {
         self.cross_start.last().copied().unwrap_or(0) as usize
+    }
+
+    /// The pair-list rebuild count and sizes this layout was made for (`None`: not yet).
+    pub fn made_for(&self) -> Option<(u64, usize, usize)> {
+        self.made_for
+    }
+
+    /// Number of touch masks (see [`PairSums::masks`]).
+    pub fn mask_count(&self) -> usize {
+        self.mask_start.last().copied().unwrap_or(0) as usize
     }
 
     /// Number of blocks.
@@ -183,6 +201,13 @@ impl Layout {
         }
         self.pair_start.push(next as u32);
         self.cross_start.push(cross);
+        self.mask_start.clear();
+        let mut m = 0u32;
+        for b in 0..blocks {
+            self.mask_start.push(m);
+            m += ((self.pair_start[b + 1] - self.pair_start[b]) as usize).div_ceil(SCAN) as u32;
+        }
+        self.mask_start.push(m);
         self.slots_below = pairs
             .iter()
             .map(|p| p.i.max(p.j) as usize + 1)
@@ -236,6 +261,9 @@ pub struct PairSums<'a> {
     pub force: &'a mut [[f64; 3]],
     /// Per sphere: the torques of its own block's pairs (N m).
     pub torque: &'a mut [[f64; 3]],
+    /// Per stretch of [`SCAN`] candidates, bit k set when its pair k touched in the last pass
+    /// (see [`touch_masks`] for the first pass on a list); updated to this pass's.
+    pub masks: &'a mut [u16],
 }
 
 impl<'a> PairSums<'a> {
@@ -249,6 +277,8 @@ impl<'a> PairSums<'a> {
         let (cross_len, cross_len_rest) = self.cross_len.split_at_mut(b - a);
         let (force, force_rest) = self.force.split_at_mut(spheres);
         let (torque, torque_rest) = self.torque.split_at_mut(spheres);
+        let ms = (layout.mask_start[b] - layout.mask_start[a]) as usize;
+        let (masks, masks_rest) = self.masks.split_at_mut(ms);
         (
             PairSums {
                 shear,
@@ -256,6 +286,7 @@ impl<'a> PairSums<'a> {
                 cross_len,
                 force,
                 torque,
+                masks,
             },
             PairSums {
                 shear: shear_rest,
@@ -263,6 +294,7 @@ impl<'a> PairSums<'a> {
                 cross_len: cross_len_rest,
                 force: force_rest,
                 torque: torque_rest,
+                masks: masks_rest,
             },
         )
     }
@@ -343,7 +375,6 @@ impl PairPass<'_> {
             hits: [0; HITS],
             count: 0,
         };
-        let mut opened = [0u32; HITS];
         let mut cross = CrossFill {
             part_end,
             local: 0,
@@ -362,7 +393,7 @@ impl PairPass<'_> {
                     self.radius,
                     &mut out.shear[first..end],
                     &mut found,
-                    &mut opened,
+                    &mut out.masks[first / SCAN],
                 )
             };
             while found.count - done >= LANES {
@@ -451,10 +482,10 @@ impl PairPass<'_> {
     }
 }
 
-/// Scans candidate pairs `pairs` (local indices from `first`): adds the touching ones, in
-/// order, to `found` (every candidate is written at the ring's next free place, which only a
-/// touching one keeps); zeroes the spring of each pair not touching (`opened` is scratch
-/// space).
+/// Scans candidate pairs `pairs` (local indices from `first`, at most [`SCAN`]): adds the
+/// touching ones, in order, to `found` (every candidate is written at the ring's next free
+/// place, which only a touching one keeps); zeroes the spring of each pair that touched in
+/// the last pass (bit set in `mask`) and no longer does, and sets `mask` to this pass's.
 ///
 /// # Safety
 /// Every sphere index of `pairs` must be below `position.len()` and `radius.len()` (checked
@@ -467,13 +498,13 @@ unsafe fn scan(
     radius: &[f64],
     shear: &mut [[f64; 3]],
     found: &mut Found,
-    opened: &mut [u32; HITS],
+    mask: &mut u16,
 ) {
     let Found { hits, count } = found;
     let shear = &mut shear[..pairs.len()];
     // pairs that stopped touching but still hold a spring (rare): reset after the loop, so
     // that the loop itself stores nothing per pair but its `hits` entry
-    let mut n_opened = 0;
+    let mut now = 0u16;
     for (k, pair) in pairs.iter().enumerate() {
         let (i, j) = (pair.i as usize, pair.j as usize);
         debug_assert!(i < position.len() && j < position.len() && j < radius.len());
@@ -492,14 +523,36 @@ unsafe fn scan(
         hits[*count & (HITS - 1)] = first + k as u32;
         *count += touching as usize;
         // any bit set: a spring to forget (a spring of signed zeros is reset to +0 as well)
-        let s = shear[k];
-        let held = (s[0].to_bits() | s[1].to_bits() | s[2].to_bits()) != 0;
-        opened[n_opened & (HITS - 1)] = k as u32;
-        n_opened += (!touching & held) as usize;
+        now |= (touching as u16) << k;
     }
-    // a contact that has opened forgets its spring
-    for &k in &opened[..n_opened] {
-        shear[k as usize] = [0.0; 3];
+    // a contact that has opened forgets its spring (+0 in every component)
+    let mut opened = *mask & !now & (u16::MAX >> (16 - pairs.len()));
+    *mask = now;
+    while opened != 0 {
+        let k = opened.trailing_zeros() as usize;
+        opened &= opened - 1;
+        shear[k] = [0.0; 3];
+    }
+}
+
+/// The touch masks (see [`PairSums::masks`]) for the first pass on a list: bit k of a stretch
+/// set where pair k holds a spring (any bit set, signed zeros included). Only the pair pass
+/// writes springs between rebuilds and it leaves one only on a pair it found touching, so from
+/// then on the last pass's touching pairs are the ones that may hold a spring: the pass zeroes
+/// a spring exactly where it did when it tested every spring.
+pub fn touch_masks(layout: &Layout, shear: &[[f64; 3]], masks: &mut Vec<u16>) {
+    masks.clear();
+    for b in 0..layout.blocks() {
+        let (lo, hi) = (
+            layout.pair_start[b] as usize,
+            layout.pair_start[b + 1] as usize,
+        );
+        masks.extend(shear[lo..hi].chunks(SCAN).map(|stretch| {
+            stretch.iter().enumerate().fold(0u16, |m, (k, s)| {
+                let held = (s[0].to_bits() | s[1].to_bits() | s[2].to_bits()) != 0;
+                m | ((held as u16) << k)
+            })
+        }));
     }
 }
 
@@ -876,12 +929,16 @@ mod tests {
             let mut cross_len = vec![[0; 2]; layout.blocks()];
             let mut force = vec![[0.0; 3]; n];
             let mut torque = vec![[0.0; 3]; n];
+            let mut masks = Vec::new();
+            touch_masks(&layout, &shear, &mut masks);
+            assert_eq!(masks.len(), layout.mask_count());
             let out = PairSums {
                 shear: &mut shear,
                 cross: &mut cross,
                 cross_len: &mut cross_len,
                 force: &mut force,
                 torque: &mut torque,
+                masks: &mut masks,
             };
             pass.run(out, &cuts);
             let touching_cross: u32 = cross_len.iter().flatten().sum();
@@ -911,5 +968,101 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_pass_forgets_the_springs_of_contacts_that_opened_since_the_last() {
+        // spheres in a jittered lattice, touching with zero springs: pass 1 sets the springs
+        // of the touching pairs; then the lattice is stretched by 0.5 % so that some contacts
+        // open, and pass 2 runs with pass 1's masks. Its springs must equal those of a pass 2
+        // whose masks are found from the springs (the test every spring used to get): zero
+        // where a contact opened, the contact law where it held.
+        let mut rng = Rng::new(9);
+        let mut particles = Particles::default();
+        for k in 0..(2 * BLOCK + BLOCK / 2) as u32 {
+            let (a, b, c) = (k % 9, (k / 9) % 9, k / 81);
+            let x = [a, b, c].map(|q| q as f64 * 0.0159 + 0.0002 * (2.0 * rng.uniform() - 1.0));
+            particles.push(k, x, 0.008, 2500.0);
+            let last = particles.len() - 1;
+            particles.velocity[last] = [0, 1, 2].map(|_| 0.2 * (2.0 * rng.uniform() - 1.0));
+        }
+        let mut nl = NeighborList::new(0.0016);
+        nl.rebuild(&particles, &[], &mut Grid::default());
+        let n = particles.len();
+        let mut layout = Layout::default();
+        layout.update(&nl.pairs, n, nl.rebuilds);
+        let p = params(true);
+        let mass: Vec<f64> = (0..n).map(|k| particles.mass(k)).collect();
+        let pass = |particles: &Particles, shear: &mut Vec<[f64; 3]>, masks: &mut Vec<u16>| {
+            let mut cross = vec![Cross::default(); layout.cross_count()];
+            let mut cross_len = vec![[0; 2]; layout.blocks()];
+            let (mut force, mut torque) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
+            let run = PairPass {
+                position: &particles.position,
+                velocity: &particles.velocity,
+                spin: &particles.spin,
+                radius: &particles.radius,
+                mass: &mass,
+                gravity: [0.0; 3],
+                pairs: &nl.pairs,
+                layout: &layout,
+                params: &p,
+                dt: 2e-6,
+            };
+            let out = PairSums {
+                shear,
+                cross: &mut cross,
+                cross_len: &mut cross_len,
+                force: &mut force,
+                torque: &mut torque,
+                masks,
+            };
+            run.run(out, &[0, layout.blocks()]);
+        };
+        let touching = |particles: &Particles| -> Vec<bool> {
+            let x = &particles.position;
+            nl.pairs
+                .iter()
+                .map(|q| {
+                    let d = sub(x[q.j as usize], x[q.i as usize]);
+                    dot(d, d) < 0.016 * 0.016
+                })
+                .collect()
+        };
+        let mut shear = nl.shear.clone();
+        let mut masks = Vec::new();
+        touch_masks(&layout, &shear, &mut masks);
+        pass(&particles, &mut shear, &mut masks);
+        let before = touching(&particles);
+        for x in particles.position.iter_mut() {
+            *x = x.map(|c| c * 1.005);
+        }
+        let after = touching(&particles);
+        let opened = before
+            .iter()
+            .zip(&after)
+            .filter(|(b, a)| **b && !**a)
+            .count();
+        let held = before
+            .iter()
+            .zip(&after)
+            .filter(|(b, a)| **b && **a)
+            .count();
+        assert!(opened > 50 && held > 50, "{opened} opened, {held} held");
+        let mut from_springs = shear.clone();
+        let mut masks_from_springs = Vec::new();
+        touch_masks(&layout, &from_springs, &mut masks_from_springs);
+        pass(&particles, &mut shear, &mut masks);
+        pass(&particles, &mut from_springs, &mut masks_from_springs);
+        for (k, (a, b)) in shear.iter().zip(&from_springs).enumerate() {
+            assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "pair {k}");
+            if before[k] && !after[k] {
+                assert_eq!(a.map(f64::to_bits), [0; 3], "pair {k} opened");
+            }
+            if after[k] {
+                assert!(*a != [0.0; 3], "pair {k} touching");
+            }
+        }
+        assert_eq!(masks, masks_from_springs);
     }
 }
