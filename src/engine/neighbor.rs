@@ -241,6 +241,23 @@ mod tests {
             .collect()
     }
 
+    /// 400 spheres at random in a cube of side `side` (m), with the id and radius (m) of
+    /// each index, and the generator for more.
+    fn random_box(
+        side: f64,
+        seed: u64,
+        id: impl Fn(u32) -> u32,
+        radius: impl Fn(u32) -> f64,
+    ) -> (Particles, crate::rng::SplitMix64) {
+        let mut rng = crate::rng::SplitMix64::new(seed);
+        let mut p = Particles::default();
+        for k in 0..400u32 {
+            let x = [0, 1, 2].map(|_| side * rng.uniform());
+            p.push(id(k), x, radius(k), 2540.0);
+        }
+        (p, rng)
+    }
+
     fn three() -> Particles {
         let mut p = Particles::default();
         for (id, x) in [(10u32, 0.0), (20, 0.0159), (30, 0.05)] {
@@ -285,12 +302,7 @@ mod tests {
         // 400 spheres in a 0.15 m box, a distinct spring on two pairs in three (the third
         // touching pair not), then the slots shuffled: each pair of ids keeps its spring,
         // oriented as the force on its new first sphere, and the springless ones stay zero
-        let mut rng = crate::rng::SplitMix64::new(5);
-        let mut p = Particles::default();
-        for id in 0..400u32 {
-            let x = [0, 1, 2].map(|_| 0.15 * rng.uniform());
-            p.push(1000 + 7 * id, x, 0.008, 2540.0);
-        }
+        let (mut p, mut rng) = random_box(0.15, 5, |k| 1000 + 7 * k, |_| 0.008);
         let mut grid = Grid::default();
         let mut nl = NeighborList::new(0.0016);
         nl.rebuild(&p, &[], &mut grid);
@@ -331,12 +343,8 @@ mod tests {
     fn the_list_is_every_pair_within_reach_whether_or_not_slots_are_in_cell_order() {
         // 400 spheres of two sizes in a 0.2 m box: the list must equal the brute-force one,
         // in random slot order (27-cell search) and in cell order (own and later cells only)
-        let mut rng = crate::rng::SplitMix64::new(11);
-        let mut p = Particles::default();
-        for id in 0..400u32 {
-            let x = [0, 1, 2].map(|_| 0.2 * rng.uniform());
-            p.push(id, x, if id % 3 == 0 { 0.006 } else { 0.008 }, 2540.0);
-        }
+        let radius = |k| if k % 3 == 0 { 0.006 } else { 0.008 };
+        let (mut p, _) = random_box(0.2, 11, |k| k, radius);
         let skin = 0.0016;
         let brute = |p: &Particles| {
             let mut pairs = Vec::new();
