@@ -344,7 +344,6 @@ fn five_hundred_spheres_settle_in_a_box() {
         .collect();
     let max_speed = speeds.iter().copied().fold(0.0, f64::max);
     let mean_speed = speeds.iter().sum::<f64>() / speeds.len() as f64;
-    let moving = speeds.iter().filter(|&&s| s > 0.01).count();
     assert_eq!(sim.len(), 500);
     for p in &sim.particles.position {
         assert!(
@@ -353,12 +352,13 @@ fn five_hundred_spheres_settle_in_a_box() {
         );
     }
     assert!(worst < 0.01, "largest overlap {worst} of D");
-    // the bulk is at rest (mean speed 1e-4 m/s at 0.8 s); a sphere or two on the surface may
-    // still rattle or roll off a ledge (seen at 0.02-0.03 m/s at 0.8-0.95 s, when and
-    // which depends on the summation order: the settling is chaotic)
+    // the bulk is at rest (mean speed 1e-4 m/s at 0.8 s), and so is every sphere (at most
+    // 0.005 m/s from 0.7 to 0.85 s). A surface sphere rolls off a ledge at 0.9-1.1 s (up to
+    // 0.034 m/s), and with 512-slot blocks one still rattled at 0.02 m/s at 0.8 s: which and
+    // when depends on the summation order (the settling is chaotic), so a change of that order
+    // that fails only the maximum wants its moment looked at, not the check dropped
     assert!(mean_speed < 1e-3, "mean speed {mean_speed} m/s");
-    assert!(moving <= 5, "{moving} spheres faster than 1 cm/s");
-    assert!(max_speed < 0.1, "a sphere still moving at {max_speed} m/s");
+    assert!(max_speed < 0.01, "still moving at {max_speed} m/s");
 }
 
 #[test]
