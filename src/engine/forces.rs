@@ -10,6 +10,22 @@
 use super::state::{add, cross, dot, scale, sub};
 use crate::contact::PairParams;
 
+/// True when a stored spring has any bit set (signed zeros included): one that a contact
+/// that has opened must forget.
+#[inline(always)]
+pub fn holds_spring(s: &[f64; 3]) -> bool {
+    (s[0].to_bits() | s[1].to_bits() | s[2].to_bits()) != 0
+}
+
+/// Forgets the spring of a contact that is not touching (+0 in every component), storing only
+/// where some bit is set: most are zero already.
+#[inline(always)]
+pub fn forget_spring(s: &mut [f64; 3]) {
+    if holds_spring(s) {
+        *s = [0.0; 3];
+    }
+}
+
 /// The force on the first body and the torques on both, for one contact.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ContactForce {

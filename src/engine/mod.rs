@@ -27,7 +27,7 @@ pub mod walls;
 
 use crate::contact::{ContactTable, PairKind};
 use crate::error::{Error, Result};
-use forces::{contact_force, sphere_wall};
+use forces::{contact_force, forget_spring, sphere_wall};
 use neighbor::{Grid, NeighborList};
 use serde::{Deserialize, Serialize};
 pub use state::Particles;
@@ -143,12 +143,10 @@ pub struct Simulation {
     /// Block layout of the pair list (see [`pairs`]).
     #[serde(skip)]
     layout: pairs::Layout,
-    /// Which pairs touched in the last pair pass (see [`pairs::PairSums::masks`]), and the
-    /// layout they were made for.
+    /// Which pairs touched in the last pair pass (see [`pairs::PairSums::masks`]), made
+    /// anew with the layout.
     #[serde(skip)]
     masks: Vec<u16>,
-    #[serde(skip)]
-    masks_for: Option<(u64, usize, usize)>,
     /// Cross lists of the pair pass, and the length of each block's list.
     #[serde(skip)]
     cross: Vec<pairs::Cross>,
@@ -227,7 +225,6 @@ impl Simulation {
             grid: Grid::default(),
             layout: pairs::Layout::default(),
             masks: Vec::new(),
-            masks_for: None,
             cross: Vec::new(),
             cross_len: Vec::new(),
             block_cuts: Vec::new(),
@@ -484,7 +481,10 @@ impl Simulation {
         let parallel = threads > 1;
         let nl = &mut self.neighbors;
         let n = self.particles.len();
-        self.layout.update(&nl.pairs, n, nl.rebuilds);
+        if self.layout.update(&nl.pairs, n, nl.rebuilds) {
+            // a new list (or a restart): which pairs hold a spring
+            pairs::touch_masks(&self.layout, &nl.shear, &mut self.masks);
+        }
         self.layout.cuts(threads, &mut self.block_cuts);
         let block_cuts = &self.block_cuts;
         self.slot_cuts.clear();
@@ -495,11 +495,6 @@ impl Simulation {
         self.cross_len.resize(self.layout.blocks(), [0; 2]);
         self.sum_force.resize(n, [0.0; 3]);
         self.sum_torque.resize(n, [0.0; 3]);
-        if self.masks_for != self.layout.made_for() {
-            // a new list (or a restart): which pairs hold a spring
-            pairs::touch_masks(&self.layout, &nl.shear, &mut self.masks);
-            self.masks_for = self.layout.made_for();
-        }
         let p = &self.particles;
         let pass = pairs::PairPass {
             position: &p.position,
@@ -1295,9 +1290,7 @@ impl Gather<'_> {
                             continue;
                         }
                     }
-                    if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
-                        *shear = [0.0; 3];
-                    }
+                    forget_spring(shear);
                 }
                 end += 1;
             }
@@ -1483,10 +1476,7 @@ impl Gather<'_> {
         let height = dot(sub(pos, plane.origin), plane.normal);
         // inactive walls have an infinite offset and never touch
         if !(height < r && height > plane.floor) {
-            // same as always writing zero, but without the store in the common case
-            if (shear[0].to_bits() | shear[1].to_bits() | shear[2].to_bits()) != 0 {
-                *shear = [0.0; 3];
-            }
+            forget_spring(shear);
             return;
         }
         let wall = &self.walls[plane.wall];

@@ -168,7 +168,7 @@ impl NeighborList {
     }
 
     /// Indexes the touching pairs of the current list (a spring not all zeros) by first slot
-    /// into `grid` (the pairs are sorted by (i, j), so each row is in order of j).
+    /// into `grid` (the pairs are sorted by i, so the entries of a row come together).
     fn index_history(&self, grid: &mut Grid) {
         let held = |s: &[f64; 3]| s[0] != 0.0 || s[1] != 0.0 || s[2] != 0.0;
         let rows = self.pairs.last().map_or(0, |p| p.i as usize + 1);

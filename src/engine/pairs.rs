@@ -20,6 +20,7 @@
 //! has it, chosen at run time; the same IEEE operations either way, so results do not depend
 //! on the CPU).
 
+use super::forces::holds_spring;
 #[cfg(target_arch = "x86_64")]
 use super::lanes::Avx;
 use super::lanes::{cbrt, Lanes, Portable, LANES, V3};
@@ -141,11 +142,6 @@ impl Layout {
         self.cross_start.last().copied().unwrap_or(0) as usize
     }
 
-    /// The pair-list rebuild count and sizes this layout was made for (`None`: not yet).
-    pub fn made_for(&self) -> Option<(u64, usize, usize)> {
-        self.made_for
-    }
-
     /// Number of touch masks (see [`PairSums::masks`]).
     pub fn mask_count(&self) -> usize {
         self.mask_start.last().copied().unwrap_or(0) as usize
@@ -179,11 +175,11 @@ impl Layout {
     }
 
     /// Re-derives the layout for `pairs` (sorted by (i, j)) of `n` spheres unless it is
-    /// already the one for list rebuild `rebuilds`.
-    pub fn update(&mut self, pairs: &[Pair], n: usize, rebuilds: u64) {
+    /// already the one for list rebuild `rebuilds`; true if it did.
+    pub fn update(&mut self, pairs: &[Pair], n: usize, rebuilds: u64) -> bool {
         let key = (rebuilds, pairs.len(), n);
         if self.made_for == Some(key) {
-            return;
+            return false;
         }
         let blocks = n.div_ceil(BLOCK);
         self.pair_start.clear();
@@ -220,6 +216,7 @@ impl Layout {
             self.gather_cost = (0..blocks).map(|_| AtomicU32::new(BLOCK as u32)).collect();
         }
         self.made_for = Some(key);
+        true
     }
 }
 
@@ -502,8 +499,9 @@ unsafe fn scan(
 ) {
     let Found { hits, count } = found;
     let shear = &mut shear[..pairs.len()];
-    // pairs that stopped touching but still hold a spring (rare): reset after the loop, so
-    // that the loop itself stores nothing per pair but its `hits` entry
+    // this pass's touching pairs; those that touched in the last and no longer do (rare) are
+    // reset after the loop, so that the loop itself stores nothing per pair but its `hits`
+    // entry
     let mut now = 0u16;
     for (k, pair) in pairs.iter().enumerate() {
         let (i, j) = (pair.i as usize, pair.j as usize);
@@ -522,7 +520,6 @@ unsafe fn scan(
         let touching = dot(d, d) < reach * reach;
         hits[*count & (HITS - 1)] = first + k as u32;
         *count += touching as usize;
-        // any bit set: a spring to forget (a spring of signed zeros is reset to +0 as well)
         now |= (touching as u16) << k;
     }
     // a contact that has opened forgets its spring (+0 in every component)
@@ -548,10 +545,10 @@ pub fn touch_masks(layout: &Layout, shear: &[[f64; 3]], masks: &mut Vec<u16>) {
             layout.pair_start[b + 1] as usize,
         );
         masks.extend(shear[lo..hi].chunks(SCAN).map(|stretch| {
-            stretch.iter().enumerate().fold(0u16, |m, (k, s)| {
-                let held = (s[0].to_bits() | s[1].to_bits() | s[2].to_bits()) != 0;
-                m | ((held as u16) << k)
-            })
+            stretch
+                .iter()
+                .enumerate()
+                .fold(0u16, |m, (k, s)| m | ((holds_spring(s) as u16) << k))
         }));
     }
 }
