@@ -361,31 +361,42 @@ fn five_hundred_spheres_settle_in_a_box() {
     assert!(max_speed < 0.01, "still moving at {max_speed} m/s");
 }
 
+/// The particles after `steps` steps of 1500 spheres falling in a box, on `threads` threads.
+fn box_run(threads: usize, steps: u64) -> Particles {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let c = table(0.9, [0.3; 3]);
+        let (lo, hi) = ([0.0; 3], [0.3, 0.4, 0.15]);
+        let particles = random_spheres(1500, lo, hi, 5);
+        let mut s = Simulation::new(
+            particles,
+            closed_box(lo, hi),
+            c,
+            settings(2e-6, [1.0, -9.81, 0.0]),
+        )
+        .unwrap();
+        s.run_steps(steps).unwrap();
+        s.particles
+    })
+}
+
 #[test]
 fn same_result_on_one_and_two_threads_and_twice() {
-    let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
-            let c = table(0.9, [0.3; 3]);
-            let (lo, hi) = ([0.0; 3], [0.3, 0.4, 0.15]);
-            let particles = random_spheres(1500, lo, hi, 5);
-            let mut s = Simulation::new(
-                particles,
-                closed_box(lo, hi),
-                c,
-                settings(2e-6, [1.0, -9.81, 0.0]),
-            )
-            .unwrap();
-            s.run_steps(3000).unwrap();
-            s.particles
-        })
-    };
-    let one = run(1);
-    assert_eq!(one, run(1), "two runs on one thread differ");
-    assert_eq!(one, run(2), "one and two threads differ");
+    let one = box_run(1, 3000);
+    assert_eq!(one, box_run(1, 3000), "two runs on one thread differ");
+    assert_eq!(one, box_run(2, 3000), "one and two threads differ");
+}
+
+/// Six blocks in three or four parts: more than one part gets its first slots handed over
+/// by the part before (see the engine's fused pass).
+#[test]
+fn same_result_on_three_and_four_threads() {
+    let one = box_run(1, 400);
+    assert_eq!(one, box_run(3, 400), "one and three threads differ");
+    assert_eq!(one, box_run(4, 400), "one and four threads differ");
 }
 
 /// More than 64 walls (beyond the per-sphere wall masks) take the scalar wall path; far walls

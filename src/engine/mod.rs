@@ -13,7 +13,10 @@
 //! the block's spheres, forces on spheres of later blocks into cross lists, (3) for every
 //! sphere its cross-list entries in pair order, its wall contacts and the second half kick.
 //! Within [`Simulation::run_steps`] and [`Simulation::run_until`], pass (1) of the next step
-//! runs inside pass (3), sphere by sphere, so a step takes two passes. The blocks and every
+//! runs inside pass (3), sphere by sphere, so a step takes two passes; on a [`team`] of
+//! threads passes (2) and (3) are one (`fused_pass`): each thread goes from its pairs on to
+//! its spheres, waiting only where the pairs of earlier threads reach into its slots. The
+//! blocks and every
 //! summation order are fixed by the slots alone, so runs are bit-identical on any number of
 //! threads (and on CPUs with or without AVX2).
 
@@ -479,6 +482,7 @@ impl Simulation {
         let dt = self.settings.time_step;
         let threads = self.team_size();
         let parallel = threads > 1;
+        let keep_from = self.keep_from();
         let nl = &mut self.neighbors;
         let n = self.particles.len();
         if self.layout.update(&nl.pairs, n, nl.rebuilds) {
@@ -495,47 +499,11 @@ impl Simulation {
         self.cross_len.resize(self.layout.blocks(), [0; 2]);
         self.sum_force.resize(n, [0.0; 3]);
         self.sum_torque.resize(n, [0.0; 3]);
-        let p = &self.particles;
-        let pass = pairs::PairPass {
-            position: &p.position,
-            velocity: &p.velocity,
-            spin: &p.spin,
-            radius: &p.radius,
-            mass: &self.mass,
-            gravity: self.settings.gravity,
-            pairs: &nl.pairs,
-            layout: &self.layout,
-            params: self.contact.get(PairKind::SphereSphere),
-            dt,
-        };
-        let clock = std::time::Instant::now();
-        pass.run(
-            pairs::PairSums {
-                shear: &mut nl.shear,
-                cross: &mut self.cross,
-                cross_len: &mut self.cross_len,
-                force: &mut self.sum_force,
-                torque: &mut self.sum_torque,
-                masks: &mut self.masks,
-            },
-            block_cuts,
-        );
-        self.timings.pairs += clock.elapsed().as_secs_f64();
-        let clock = std::time::Instant::now();
-
+        // the gather adds its counts (see `GatherWork::store`); `cuts` above used the last ones
+        for c in &self.layout.gather_cost {
+            c.store(0, std::sync::atomic::Ordering::Relaxed);
+        }
         let n_walls = self.walls.len().max(1);
-        let keep_from = self.keep_from();
-        let Particles {
-            position,
-            radius,
-            inv_mass,
-            inv_inertia,
-            force,
-            torque,
-            velocity,
-            spin,
-            ..
-        } = &mut self.particles;
         self.planes.clear();
         self.planes
             .extend(self.walls.iter().enumerate().map(|(w, wall)| Plane {
@@ -544,8 +512,19 @@ impl Simulation {
                 floor: if wall.active { 0.0 } else { f64::INFINITY },
                 wall: w,
             }));
-        let reference = &self.neighbors.reference;
-        let skin = self.neighbors.skin;
+        let Particles {
+            position,
+            velocity,
+            spin,
+            radius,
+            inv_mass,
+            inv_inertia,
+            force,
+            torque,
+            ..
+        } = &mut self.particles;
+        let reference = &nl.reference;
+        let skin = nl.skin;
         let next =
             drift_next.then(|| DriftSettings::new(&self.settings, skin, reference, n, keep_from));
         let stale = next.is_some_and(|s| s.stale);
@@ -553,9 +532,7 @@ impl Simulation {
             walls: &self.walls,
             planes: &self.planes,
             near_walls: &self.near_walls,
-            cross: &self.cross,
             cross_start: &self.layout.cross_start,
-            cross_len: &self.cross_len,
             gather_cost: &self.layout.gather_cost,
             contact: &self.contact,
             radius,
@@ -566,55 +543,80 @@ impl Simulation {
             n_walls,
             next,
         };
-        let due = if !parallel {
-            ctx.chunk(GatherPart {
-                first: 0,
-                sum_force: &mut self.sum_force,
-                sum_torque: &mut self.sum_torque,
-                position,
-                force,
-                torque,
-                velocity,
-                spin,
-                wall_shear: &mut self.wall_shear,
-            })
+        // the sphere arrays are given to each part of the pass (see `PairPass::with_spheres`)
+        let pass = pairs::PairPass {
+            base: 0,
+            position: &[],
+            velocity: &[],
+            spin: &[],
+            radius,
+            mass: &self.mass,
+            gravity: self.settings.gravity,
+            pairs: &nl.pairs,
+            layout: &self.layout,
+            params: self.contact.get(PairKind::SphereSphere),
+            dt,
+        };
+        let sums = pairs::PairSums {
+            shear: &mut nl.shear,
+            cross: &mut self.cross,
+            cross_len: &mut self.cross_len,
+            force: &mut self.sum_force,
+            torque: &mut self.sum_torque,
+            masks: &mut self.masks,
+        };
+        let gather = GatherArrays {
+            position,
+            velocity,
+            spin,
+            force,
+            torque,
+            wall_shear: &mut self.wall_shear,
+        };
+        let clock = std::time::Instant::now();
+        let due = if parallel && team::size() == Some(threads) {
+            let (due, pairs_seconds) =
+                fused_pass(&pass, &ctx, sums, gather, block_cuts, &self.slot_cuts);
+            self.timings.pairs += pairs_seconds;
+            self.timings.gather += clock.elapsed().as_secs_f64() - pairs_seconds;
+            due
         } else {
-            let cuts = &self.slot_cuts;
-            let mut position = split_at_cuts(position, cuts, 1);
-            let mut force = split_at_cuts(force, cuts, 1);
-            let mut torque = split_at_cuts(torque, cuts, 1);
-            let mut velocity = split_at_cuts(velocity, cuts, 1);
-            let mut spin = split_at_cuts(spin, cuts, 1);
-            let mut wall_shear = split_at_cuts(&mut self.wall_shear, cuts, n_walls);
-            let mut sum_force = split_at_cuts(&mut self.sum_force, cuts, 1);
-            let mut sum_torque = split_at_cuts(&mut self.sum_torque, cuts, 1);
-            let parts: Vec<GatherPart> = cuts[..cuts.len() - 1]
-                .iter()
-                .filter_map(|&first| {
-                    Some(GatherPart {
-                        first,
-                        sum_force: sum_force.next()?,
-                        sum_torque: sum_torque.next()?,
-                        position: position.next()?,
-                        force: force.next()?,
-                        torque: torque.next()?,
-                        velocity: velocity.next()?,
-                        spin: spin.next()?,
-                        wall_shear: wall_shear.next()?,
+            pass.with_spheres(0, gather.position, gather.velocity, gather.spin)
+                .run(sums, block_cuts);
+            self.timings.pairs += clock.elapsed().as_secs_f64();
+            let clock = std::time::Instant::now();
+            let cross = pairs::CrossLists {
+                from: 0,
+                entries: &self.cross,
+                len: &self.cross_len,
+            };
+            let due = if !parallel {
+                ctx.chunk(gather.part(0, 0, cross, &mut self.sum_force, &mut self.sum_torque))
+            } else {
+                let cuts = &self.slot_cuts;
+                let mut sum_force = split_at_cuts(&mut self.sum_force, cuts, 1);
+                let mut sum_torque = split_at_cuts(&mut self.sum_torque, cuts, 1);
+                let mut pieces = gather.split(cuts, n_walls);
+                let parts: Vec<GatherPart> = cuts[..cuts.len() - 1]
+                    .iter()
+                    .filter_map(|&first| {
+                        let (f, t) = (sum_force.next()?, sum_torque.next()?);
+                        Some(pieces.next()?.part(first, first, cross, f, t))
                     })
-                })
-                .collect();
-            let due = std::sync::atomic::AtomicBool::new(false);
-            broadcast_parts(parts, |part| {
-                if ctx.chunk(part) {
-                    due.store(true, std::sync::atomic::Ordering::Relaxed);
-                }
-            });
-            due.into_inner()
+                    .collect();
+                let due = std::sync::atomic::AtomicBool::new(false);
+                broadcast_parts(parts, |part| {
+                    if ctx.chunk(part) {
+                        due.store(true, std::sync::atomic::Ordering::Relaxed);
+                    }
+                });
+                due.into_inner()
+            };
+            self.timings.gather += clock.elapsed().as_secs_f64();
+            due
         };
         self.rebuild_due |= due | stale;
         self.drifted = drift_next;
-        self.timings.gather += clock.elapsed().as_secs_f64();
     }
 
     /// First half of velocity Verlet, x += dt (v + dt/2 F/m), leaving in `velocity` (and `spin`)
@@ -861,6 +863,261 @@ pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
     split(parts, &work);
 }
 
+/// The particle arrays that the gather pass updates (all slots, or those of a part): centres
+/// (m), velocities (m/s), spins (rad/s), forces and torques (N, N m; the last step's on
+/// entry) and wall springs (N, `n_walls` per sphere).
+struct GatherArrays<'s> {
+    position: &'s mut [[f64; 3]],
+    velocity: &'s mut [[f64; 3]],
+    spin: &'s mut [[f64; 3]],
+    force: &'s mut [[f64; 3]],
+    torque: &'s mut [[f64; 3]],
+    wall_shear: &'s mut [[f64; 3]],
+}
+
+impl<'s> GatherArrays<'s> {
+    /// The gather's work on these spheres, from slot `first` on, of the part of the pair pass
+    /// starting at `part_first`, with cross lists `cross` and pair sums `sum_force`,
+    /// `sum_torque`.
+    fn part(
+        self,
+        first: usize,
+        part_first: usize,
+        cross: pairs::CrossLists<'s>,
+        sum_force: &'s mut [[f64; 3]],
+        sum_torque: &'s mut [[f64; 3]],
+    ) -> GatherPart<'s> {
+        GatherPart {
+            first,
+            part_first,
+            cross,
+            sum_force,
+            sum_torque,
+            position: self.position,
+            force: self.force,
+            torque: self.torque,
+            velocity: self.velocity,
+            spin: self.spin,
+            wall_shear: self.wall_shear,
+        }
+    }
+
+    /// The arrays of the parts at slot boundaries `cuts` (see [`split_at_cuts`]).
+    fn split(
+        self,
+        cuts: &'s [usize],
+        n_walls: usize,
+    ) -> impl Iterator<Item = GatherArrays<'s>> + 's {
+        split_at_cuts(self.position, cuts, 1)
+            .zip(split_at_cuts(self.velocity, cuts, 1))
+            .zip(split_at_cuts(self.spin, cuts, 1))
+            .zip(split_at_cuts(self.force, cuts, 1))
+            .zip(split_at_cuts(self.torque, cuts, 1))
+            .zip(split_at_cuts(self.wall_shear, cuts, n_walls))
+            .map(
+                |(((((position, velocity), spin), force), torque), wall_shear)| GatherArrays {
+                    position,
+                    velocity,
+                    spin,
+                    force,
+                    torque,
+                    wall_shear,
+                },
+            )
+    }
+}
+
+/// What one member of [`fused_pass`] owns alone: the springs and touch masks of its pairs,
+/// and its spheres' pair sums, old forces and torques, and wall springs.
+struct FusedPart<'s> {
+    member: usize,
+    shear: &'s mut [[f64; 3]],
+    masks: &'s mut [u16],
+    sum_force: &'s mut [[f64; 3]],
+    sum_torque: &'s mut [[f64; 3]],
+    force: &'s mut [[f64; 3]],
+    torque: &'s mut [[f64; 3]],
+    wall_shear: &'s mut [[f64; 3]],
+}
+
+/// The pair pass and the gather pass of a step as one pass of the current team, part t of
+/// `block_cuts` (slots `slot_cuts[t]..slot_cuts[t + 1]`) on member t; returns whether the
+/// drift made a rebuild due, and the seconds member 0 spent on its pairs. Requires a team of
+/// `block_cuts.len() - 1` members. The results are those of the two passes run one after
+/// the other, bit for bit: every sphere's sums are added in the same order.
+///
+/// A member goes from its pairs straight on to its spheres instead of waiting for all pairs
+/// to be done, so that a member with more pair work and one with more gather work even out
+/// over the step. Only two things of member t depend on the members before it: their pairs
+/// read the centres, velocities and spins of member t's first slots, below
+/// [`pairs::Layout::reach_before`] of its first block, and add cross-list entries to them.
+/// Member t therefore gathers its other spheres first, then waits for the earlier members'
+/// pairs (a [`team::Handover`]) and gathers those first slots. The sphere arrays and cross
+/// lists are lent out piece by piece through [`team::Shared`] in that order.
+fn fused_pass(
+    pass: &pairs::PairPass<'_>,
+    ctx: &Gather<'_>,
+    sums: pairs::PairSums<'_>,
+    gather: GatherArrays<'_>,
+    block_cuts: &[usize],
+    slot_cuts: &[usize],
+) -> (bool, f64) {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    let layout = pass.layout;
+    let parts = block_cuts.len() - 1;
+    assert_eq!(
+        team::size(),
+        Some(parts),
+        "a fused pass needs a team member per part"
+    );
+    let n = gather.position.len();
+    let n_walls = ctx.n_walls;
+    let pairs::PairSums {
+        shear,
+        cross,
+        cross_len,
+        force: sum_force,
+        torque: sum_torque,
+        masks,
+    } = sums;
+    let pair_cuts: Vec<usize> = block_cuts
+        .iter()
+        .map(|&b| layout.pair_range(0..b).end)
+        .collect();
+    let mask_cuts: Vec<usize> = block_cuts
+        .iter()
+        .map(|&b| layout.mask_range(0..b).end)
+        .collect();
+    let mut own = split_at_cuts(shear, &pair_cuts, 1)
+        .zip(split_at_cuts(masks, &mask_cuts, 1))
+        .zip(split_at_cuts(sum_force, slot_cuts, 1))
+        .zip(split_at_cuts(sum_torque, slot_cuts, 1))
+        .zip(split_at_cuts(gather.force, slot_cuts, 1))
+        .zip(split_at_cuts(gather.torque, slot_cuts, 1))
+        .zip(split_at_cuts(gather.wall_shear, slot_cuts, n_walls))
+        .enumerate()
+        .map(
+            |(
+                member,
+                ((((((shear, masks), sum_force), sum_torque), force), torque), wall_shear),
+            )| {
+                FusedPart {
+                    member,
+                    shear,
+                    masks,
+                    sum_force,
+                    sum_torque,
+                    force,
+                    torque,
+                    wall_shear,
+                }
+            },
+        )
+        .collect::<Vec<_>>();
+    own.truncate(parts);
+    let cross = team::Shared::new(cross);
+    let cross_len = team::Shared::new(cross_len);
+    let position = team::Shared::new(gather.position);
+    let velocity = team::Shared::new(gather.velocity);
+    let spin = team::Shared::new(gather.spin);
+    let pairs_done = team::Handover::new(parts);
+    let due = AtomicBool::new(false);
+    let pairs_seconds = AtomicU64::new(0);
+    broadcast_parts(own, |o| {
+        let t = o.member;
+        let (b0, b1) = (block_cuts[t], block_cuts[t + 1]);
+        let (first, end) = (slot_cuts[t], slot_cuts[t + 1]);
+        let clock = std::time::Instant::now();
+        {
+            let _raised = pairs_done.raise_on_drop(t);
+            // The slots these pairs read. Later members write those beyond `end` only after
+            // this member's flag is raised (they are below their `mid`); earlier members do
+            // not write slots from `first` on; this member's gather comes after.
+            let reads = first..layout.reach_before(b1).max(end).min(n);
+            // SAFETY: as said above, no thread writes `reads` while these pieces live.
+            let (x, v, w) = unsafe {
+                (
+                    position.piece(reads.clone()),
+                    velocity.piece(reads.clone()),
+                    spin.piece(reads),
+                )
+            };
+            // SAFETY: only this member writes its blocks' cross lists; later members read
+            // them after this member's flag, and this member's gather after this.
+            let (lists, lens) = unsafe {
+                (
+                    cross.piece_mut(layout.cross_range(b0..b1)),
+                    cross_len.piece_mut(b0..b1),
+                )
+            };
+            let out = pairs::PairSums {
+                shear: o.shear,
+                cross: lists,
+                cross_len: lens,
+                force: &mut *o.sum_force,
+                torque: &mut *o.sum_torque,
+                masks: o.masks,
+            };
+            pass.with_spheres(first, x, v, w)
+                .run_blocks(b0..b1, out, end);
+        }
+        if t == 0 {
+            pairs_seconds.store(clock.elapsed().as_secs_f64().to_bits(), Ordering::Relaxed);
+        }
+        // slots from `mid` on: no earlier member's pairs read them or add entries to them
+        let mid = layout.reach_before(b0).clamp(first, end);
+        let k = mid - first;
+        let (sum_force_b, sum_force_a) = o.sum_force.split_at_mut(k);
+        let (sum_torque_b, sum_torque_a) = o.sum_torque.split_at_mut(k);
+        let (force_b, force_a) = o.force.split_at_mut(k);
+        let (torque_b, torque_a) = o.torque.split_at_mut(k);
+        let (wall_shear_b, wall_shear_a) = o.wall_shear.split_at_mut(k * n_walls);
+        // SAFETY: this member's cross lists are no longer written (its pairs are done), and
+        // slots `mid..end` are read or written by no other member (see `reads` above).
+        let later = unsafe {
+            let lists = pairs::CrossLists {
+                from: b0,
+                entries: cross.piece(layout.cross_range(b0..b1)),
+                len: cross_len.piece(b0..b1),
+            };
+            GatherArrays {
+                position: position.piece_mut(mid..end),
+                velocity: velocity.piece_mut(mid..end),
+                spin: spin.piece_mut(mid..end),
+                force: force_a,
+                torque: torque_a,
+                wall_shear: wall_shear_a,
+            }
+            .part(mid, first, lists, sum_force_a, sum_torque_a)
+        };
+        let mut drift_due = ctx.chunk(later);
+        pairs_done.wait_before(t);
+        // SAFETY: the earlier members' pairs are done: they no longer read slots
+        // `first..mid` nor write their cross lists; no one else writes these slots.
+        let border = unsafe {
+            let lists = pairs::CrossLists {
+                from: 0,
+                entries: cross.piece(layout.cross_range(0..b1)),
+                len: cross_len.piece(0..b1),
+            };
+            GatherArrays {
+                position: position.piece_mut(first..mid),
+                velocity: velocity.piece_mut(first..mid),
+                spin: spin.piece_mut(first..mid),
+                force: force_b,
+                torque: torque_b,
+                wall_shear: wall_shear_b,
+            }
+            .part(first, first, lists, sum_force_b, sum_torque_b)
+        };
+        drift_due |= ctx.chunk(border);
+        if drift_due {
+            due.store(true, Ordering::Relaxed);
+        }
+    });
+    (due.into_inner(), f64::from_bits(pairs_seconds.into_inner()))
+}
+
 /// Splits `v` into consecutive pieces at the slot boundaries `cuts` (first 0, last v.len()
 /// or beyond, scaled by `per_slot` items per slot), one piece per part, without allocating
 /// (it runs before every pass on more than one thread).
@@ -1077,10 +1334,8 @@ struct Gather<'a> {
     walls: &'a [Wall],
     planes: &'a [Plane],
     near_walls: &'a [u64],
-    /// Cross lists of the pair pass: room per block, and filled length (see [`pairs`]).
-    cross: &'a [pairs::Cross],
+    /// Room of the cross lists of the pair pass per block (see [`pairs`]).
     cross_start: &'a [u32],
-    cross_len: &'a [[u32; 2]],
     /// Per block, the work of the last gather, for balancing threads.
     gather_cost: &'a [std::sync::atomic::AtomicU32],
     contact: &'a ContactTable,
@@ -1142,8 +1397,10 @@ impl GatherWork {
     fn store(&mut self, gather: &Gather<'_>) {
         let b = self.block;
         let spheres = ((b + 1) * pairs::BLOCK).min(self.end) - (b * pairs::BLOCK).max(self.first);
+        // added: a part's spheres may be gathered in two pieces (see `fused_pass`); the
+        // counts are zeroed before each gather pass
         if let Some(c) = gather.gather_cost.get(b) {
-            c.store(
+            c.fetch_add(
                 spheres as u32 + 4 * self.hits,
                 std::sync::atomic::Ordering::Relaxed,
             );
@@ -1182,6 +1439,10 @@ struct WallOut {
 /// step's drift) and wall springs (N, `n_walls` per sphere).
 struct GatherPart<'s> {
     first: usize,
+    /// First slot of the part of the pair pass these spheres belong to (a block boundary).
+    part_first: usize,
+    /// The cross lists with entries for these spheres (see [`pairs::add_cross`]).
+    cross: pairs::CrossLists<'s>,
     sum_force: &'s mut [[f64; 3]],
     sum_torque: &'s mut [[f64; 3]],
     position: &'s mut [[f64; 3]],
@@ -1236,6 +1497,8 @@ impl Gather<'_> {
         let GatherPart {
             first,
             sum_force,
+            part_first: _,
+            cross: _,
             sum_torque,
             position,
             force,
@@ -1450,9 +1713,9 @@ impl Gather<'_> {
     #[inline(always)]
     fn add_cross(&self, part: &mut GatherPart<'_>) {
         pairs::add_cross(
-            self.cross,
+            part.cross,
             self.cross_start,
-            self.cross_len,
+            part.part_first,
             part.first,
             part.sum_force,
             part.sum_torque,

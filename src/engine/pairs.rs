@@ -84,6 +84,9 @@ pub struct Layout {
     /// Block b's touch masks (one per stretch of [`SCAN`] candidates) are
     /// `masks[mask_start[b]..mask_start[b + 1]]`.
     mask_start: Vec<u32>,
+    /// Entry b: one more than the largest second sphere of the pairs of blocks before b (0
+    /// for none), see [`Layout::reach_before`].
+    reach: Vec<u32>,
     /// Block b's cross lists have room `cross_start[b]..cross_start[b + 1]` (one entry per
     /// candidate cross pair; see [`PairSums::cross_len`] for how the touching ones fill it).
     pub cross_start: Vec<u32>,
@@ -129,6 +132,7 @@ impl Clone for Layout {
             slots_below: self.slots_below,
             pair_start: self.pair_start.clone(),
             mask_start: self.mask_start.clone(),
+            reach: self.reach.clone(),
             cross_start: self.cross_start.clone(),
             cost: copy(&self.cost),
             gather_cost: copy(&self.gather_cost),
@@ -150,6 +154,28 @@ impl Layout {
     /// Number of blocks.
     pub fn blocks(&self) -> usize {
         self.pair_start.len().saturating_sub(1)
+    }
+
+    /// One more than the largest second sphere of the pairs of blocks before `b` (0 for
+    /// none): the pair pass of those blocks reads sphere data only from their own slots and
+    /// the slots below this one, and writes cross-list entries only for spheres below it.
+    pub fn reach_before(&self, b: usize) -> usize {
+        self.reach.get(b).copied().unwrap_or(0) as usize
+    }
+
+    /// The range of pair indices of blocks `blocks`.
+    pub fn pair_range(&self, blocks: Range<usize>) -> Range<usize> {
+        self.pair_start[blocks.start] as usize..self.pair_start[blocks.end] as usize
+    }
+
+    /// The range of touch masks of blocks `blocks`.
+    pub fn mask_range(&self, blocks: Range<usize>) -> Range<usize> {
+        self.mask_start[blocks.start] as usize..self.mask_start[blocks.end] as usize
+    }
+
+    /// The room of the cross lists of blocks `blocks`.
+    pub fn cross_range(&self, blocks: Range<usize>) -> Range<usize> {
+        self.cross_start[blocks.start] as usize..self.cross_start[blocks.end] as usize
     }
 
     /// Block boundaries cutting the blocks into `parts` runs of about equal work in the last
@@ -204,6 +230,14 @@ impl Layout {
             m += ((self.pair_start[b + 1] - self.pair_start[b]) as usize).div_ceil(SCAN) as u32;
         }
         self.mask_start.push(m);
+        self.reach.clear();
+        let mut reach = 0u32;
+        for b in 0..blocks {
+            self.reach.push(reach);
+            let own = &pairs[self.pair_start[b] as usize..self.pair_start[b + 1] as usize];
+            reach = own.iter().fold(reach, |r, p| r.max(p.j + 1));
+        }
+        self.reach.push(reach);
         self.slots_below = pairs
             .iter()
             .map(|p| p.i.max(p.j) as usize + 1)
@@ -222,11 +256,14 @@ impl Layout {
 
 /// Read-only inputs of the pair pass.
 pub struct PairPass<'a> {
-    /// Sphere centres (m).
+    /// Slot of the first entry of `position`, `velocity` and `spin` (0 when they hold every
+    /// sphere; a part of the pass may be given only the slots it reads).
+    pub base: usize,
+    /// Sphere centres (m), from slot `base` on.
     pub position: &'a [[f64; 3]],
-    /// Predicted end-of-step velocities (m/s).
+    /// Predicted end-of-step velocities (m/s), from slot `base` on.
     pub velocity: &'a [[f64; 3]],
-    /// Predicted end-of-step spins (rad/s).
+    /// Predicted end-of-step spins (rad/s), from slot `base` on.
     pub spin: &'a [[f64; 3]],
     /// Radii (m).
     pub radius: &'a [f64],
@@ -258,7 +295,7 @@ pub struct PairSums<'a> {
     pub force: &'a mut [[f64; 3]],
     /// Per sphere: the torques of its own block's pairs (N m).
     pub torque: &'a mut [[f64; 3]],
-    /// Per stretch of [`SCAN`] candidates, bit k set when its pair k touched in the last pass
+    /// Per stretch of `SCAN` (16) candidates, bit k set when its pair k touched in the last pass
     /// (see [`touch_masks`] for the first pass on a list); updated to this pass's.
     pub masks: &'a mut [u16],
 }
@@ -297,7 +334,7 @@ impl<'a> PairSums<'a> {
     }
 }
 
-impl PairPass<'_> {
+impl<'a> PairPass<'a> {
     /// Runs all blocks: on the calling thread when `cuts` has a single part, else part t of
     /// `cuts` (see [`Layout::cuts`]) on thread t of the current team, if any (else through
     /// rayon::join).
@@ -308,13 +345,7 @@ impl PairPass<'_> {
         }
         let simd = simd_available();
         let n = out.force.len();
-        // the precondition of `scan`
-        assert!(
-            self.layout.slots_below <= self.position.len().min(self.radius.len()),
-            "pair list refers to sphere slot {} of {}",
-            self.layout.slots_below,
-            self.position.len()
-        );
+        self.check_reads(0..blocks);
         if cuts.len() <= 2 {
             self.run_part(0..blocks, out, n, simd);
             return;
@@ -330,6 +361,55 @@ impl PairPass<'_> {
             let part_end = (range.end * BLOCK).min(n);
             self.run_part(range, out, part_end, simd);
         });
+    }
+
+    /// This pass with the centres, velocities and spins `position`, `velocity` and `spin` of
+    /// the slots from `base` on.
+    pub fn with_spheres<'b>(
+        &self,
+        base: usize,
+        position: &'b [[f64; 3]],
+        velocity: &'b [[f64; 3]],
+        spin: &'b [[f64; 3]],
+    ) -> PairPass<'b>
+    where
+        'a: 'b,
+    {
+        PairPass {
+            base,
+            position,
+            velocity,
+            spin,
+            ..*self
+        }
+    }
+
+    /// Asserts the precondition of [`scan`] for blocks `blocks`: the sphere arrays hold every
+    /// slot their pairs refer to.
+    fn check_reads(&self, blocks: Range<usize>) {
+        let (lo, hi) = (
+            blocks.start * BLOCK,
+            self.layout
+                .reach_before(blocks.end)
+                .max((blocks.end * BLOCK).min(self.layout.slots_below)),
+        );
+        assert!(
+            self.base <= lo
+                && hi <= self.base + self.position.len()
+                && self.layout.slots_below <= self.radius.len(),
+            "pairs of blocks {blocks:?} read sphere slots {lo}..{hi}, given {}..{}",
+            self.base,
+            self.base + self.position.len()
+        );
+    }
+
+    /// The pairs of blocks `blocks` (a part of the pass, on the calling thread), of the part
+    /// of the slots that ends at `part_end`; `out` holds their pairs, cross lists and
+    /// spheres. The sphere arrays need to hold only slots `blocks.start * BLOCK` to
+    /// [`Layout::reach_before`]`(blocks.end)` (and to the blocks' end).
+    pub fn run_blocks(&self, blocks: Range<usize>, out: PairSums<'_>, part_end: usize) {
+        self.check_reads(blocks.clone());
+        self.run_part(blocks, out, part_end, simd_available());
     }
 
     /// Blocks `blocks`, one after the other, of the part of the slots that ends at `part_end`.
@@ -386,6 +466,7 @@ impl PairPass<'_> {
                 scan(
                     &pairs[first..end],
                     first as u32,
+                    self.base,
                     self.position,
                     self.radius,
                     &mut out.shear[first..end],
@@ -431,16 +512,18 @@ impl PairPass<'_> {
             let at = |v: &[[f64; 3]], slots: &[usize; LANES]| {
                 V3::<T>::gather(std::array::from_fn(|l| v[slots[l]]))
             };
+            let base = self.base;
+            let (wi, wj) = (i.map(|s| s - base), j.map(|s| s - base));
             let input = Batch {
-                position_i: at(self.position, &i),
-                position_j: at(self.position, &j),
-                velocity_i: at(self.velocity, &i),
-                velocity_j: at(self.velocity, &j),
-                spin_i: at(self.spin, &i),
-                spin_j: at(self.spin, &j),
+                position_i: at(self.position, &wi),
+                position_j: at(self.position, &wj),
+                velocity_i: at(self.velocity, &wi),
+                velocity_j: at(self.velocity, &wj),
+                spin_i: at(self.spin, &wi),
+                spin_j: at(self.spin, &wj),
                 radius_i: T::from_array(std::array::from_fn(|l| self.radius[i[l]])),
                 radius_j: T::from_array(std::array::from_fn(|l| self.radius[j[l]])),
-                shear: at(out.shear, &k),
+                shear: V3::<T>::gather(std::array::from_fn(|l| out.shear[k[l]])),
             };
             let result = kernel(&input, self.params, self.dt, true);
             let force = result.force.scatter();
@@ -484,13 +567,18 @@ impl PairPass<'_> {
 /// place, which only a touching one keeps); zeroes the spring of each pair that touched in
 /// the last pass (bit set in `mask`) and no longer does, and sets `mask` to this pass's.
 ///
+/// `position` holds the centres from slot `base` on.
+///
 /// # Safety
-/// Every sphere index of `pairs` must be below `position.len()` and `radius.len()` (checked
-/// once per pass by [`PairPass::run`]): the loop reads them unchecked.
+/// Every sphere index of `pairs` must be in `base..base + position.len()` and below
+/// `radius.len()` (checked once per pass by [`PairPass::check_reads`]): the loop reads them
+/// unchecked.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 unsafe fn scan(
     pairs: &[Pair],
     first: u32,
+    base: usize,
     position: &[[f64; 3]],
     radius: &[f64],
     shear: &mut [[f64; 3]],
@@ -505,12 +593,12 @@ unsafe fn scan(
     let mut now = 0u16;
     for (k, pair) in pairs.iter().enumerate() {
         let (i, j) = (pair.i as usize, pair.j as usize);
-        debug_assert!(i < position.len() && j < position.len() && j < radius.len());
+        debug_assert!(i >= base && j - base < position.len() && j < radius.len());
         // SAFETY: see the function's contract.
         let (xi, xj, ri, rj) = unsafe {
             (
-                *position.get_unchecked(i),
-                *position.get_unchecked(j),
+                *position.get_unchecked(i - base),
+                *position.get_unchecked(j - base),
                 *radius.get_unchecked(i),
                 *radius.get_unchecked(j),
             )
@@ -553,21 +641,36 @@ pub fn touch_masks(layout: &Layout, shear: &[[f64; 3]], masks: &mut Vec<u16>) {
     }
 }
 
-/// Adds the cross lists `cross` (room `cross_start` per block, lengths `cross_len`) to the
-/// sums `force` (N) and `torque` (N m) of the part of the slots from `first` on that they
-/// hold, block by block and in pair order: the local lists of the part's own blocks and the
-/// remote lists (read back to front) of earlier blocks. The parts must be those the pair
-/// pass ran with.
+/// The cross lists of blocks `from..from + len.len()`: their entries (`entries[0]` is entry
+/// `cross_start[from]`; room per block [`Layout::cross_start`]) and the lengths of their
+/// lists (see [`PairSums::cross_len`]).
+#[derive(Clone, Copy)]
+pub struct CrossLists<'a> {
+    /// The first block.
+    pub from: usize,
+    /// Entries of the blocks' rooms.
+    pub entries: &'a [Cross],
+    /// Lengths of the blocks' lists.
+    pub len: &'a [[u32; 2]],
+}
+
+/// Adds the cross lists `cross` (room `cross_start` per block) to the sums `force` (N) and
+/// `torque` (N m) of the spheres from slot `first` on, of the part of the slots that starts
+/// at `part_first` (a block boundary), block by block and in pair order: the local lists of
+/// the part's own blocks and the remote lists (read back to front) of earlier blocks. The
+/// parts must be those the pair pass ran with. Blocks that `cross` does not hold are
+/// skipped: it must hold those with entries for these spheres.
 pub fn add_cross(
-    cross: &[Cross],
+    cross: CrossLists<'_>,
     cross_start: &[u32],
-    cross_len: &[[u32; 2]],
+    part_first: usize,
     first: usize,
     force: &mut [[f64; 3]],
     torque: &mut [[f64; 3]],
 ) {
     let end = first + force.len();
-    let blocks = end.div_ceil(BLOCK).min(cross_len.len());
+    let blocks = end.div_ceil(BLOCK).min(cross.from + cross.len.len());
+    let offset = cross_start[cross.from] as usize;
     let mut add_entry = |c: &Cross| {
         let s = (c.sphere as usize).wrapping_sub(first);
         if s < force.len() {
@@ -575,10 +678,14 @@ pub fn add_cross(
             torque[s] = add(torque[s], c.torque);
         }
     };
-    for b in 0..blocks {
-        let [local, remote] = cross_len[b].map(|c| c as usize);
-        let (start, end) = (cross_start[b] as usize, cross_start[b + 1] as usize);
-        if b * BLOCK >= first {
+    for b in cross.from..blocks {
+        let [local, remote] = cross.len[b - cross.from].map(|c| c as usize);
+        let (start, end) = (
+            cross_start[b] as usize - offset,
+            cross_start[b + 1] as usize - offset,
+        );
+        let cross = cross.entries;
+        if b * BLOCK >= part_first {
             cross[start..start + local].iter().for_each(&mut add_entry);
         } else {
             cross[end - remote..end]
@@ -841,10 +948,10 @@ mod tests {
         }
     }
 
-    #[test]
-    fn block_sums_equal_a_plain_pair_loop_across_blocks() {
-        // 2.75 blocks of spheres in a loose cubic lattice with jitter: three blocks, many cross
-        // pairs
+    /// 2.75 blocks of spheres in a loose cubic lattice with jitter (three blocks, many cross
+    /// pairs), moving and spinning at random, with their candidate pairs holding random
+    /// springs; and the generator for more.
+    fn jittered_lattice() -> (Particles, NeighborList, Rng) {
         let mut rng = Rng::new(3);
         let mut particles = Particles::default();
         let spacing = 0.0158;
@@ -867,6 +974,12 @@ mod tests {
         for s in nl.shear.iter_mut() {
             *s = [0, 1, 2].map(|_| 0.01 * (2.0 * rng.uniform() - 1.0));
         }
+        (particles, nl, rng)
+    }
+
+    #[test]
+    fn block_sums_equal_a_plain_pair_loop_across_blocks() {
+        let (particles, nl, _) = jittered_lattice();
         let n = particles.len();
         let mut layout = Layout::default();
         layout.update(&nl.pairs, n, nl.rebuilds);
@@ -875,10 +988,17 @@ mod tests {
             "{} cross pairs",
             layout.cross_count()
         );
+        // the slots the pairs of the first b blocks reach
+        for b in 0..=layout.blocks() {
+            let want = nl.pairs.iter().filter(|p| (p.i as usize) < b * BLOCK);
+            let want = want.map(|p| p.j as usize + 1).max().unwrap_or(0);
+            assert_eq!(layout.reach_before(b), want, "block {b}");
+        }
         let p = params(true);
         let mass: Vec<f64> = (0..n).map(|k| particles.mass(k)).collect();
         let gravity = [0.0, -9.81, 0.0];
         let pass = PairPass {
+            base: 0,
             position: &particles.position,
             velocity: &particles.velocity,
             spin: &particles.spin,
@@ -946,7 +1066,12 @@ mod tests {
                 let len = ((w[1] - w[0]) * BLOCK).min(rest.0.len());
                 let (f, f_rest) = rest.0.split_at_mut(len);
                 let (t, t_rest) = rest.1.split_at_mut(len);
-                add_cross(&cross, &layout.cross_start, &cross_len, w[0] * BLOCK, f, t);
+                let all = CrossLists {
+                    from: 0,
+                    entries: &cross,
+                    len: &cross_len,
+                };
+                add_cross(all, &layout.cross_start, w[0] * BLOCK, w[0] * BLOCK, f, t);
                 rest = (f_rest, t_rest);
             }
             for s in 0..n {
@@ -964,6 +1089,116 @@ mod tests {
                     assert!((a[q] - b[q]).abs() <= 1e-15 * b[q].abs(), "pair {k}");
                 }
             }
+        }
+    }
+
+    /// The outputs of a pair pass over `cuts`.
+    struct Outputs {
+        shear: Vec<[f64; 3]>,
+        cross: Vec<Cross>,
+        cross_len: Vec<[u32; 2]>,
+        force: Vec<[f64; 3]>,
+        torque: Vec<[f64; 3]>,
+        masks: Vec<u16>,
+    }
+
+    impl Outputs {
+        fn new(layout: &Layout, shear: &[[f64; 3]], n: usize) -> Self {
+            let mut masks = Vec::new();
+            touch_masks(layout, shear, &mut masks);
+            Outputs {
+                shear: shear.to_vec(),
+                cross: vec![Cross::default(); layout.cross_count()],
+                cross_len: vec![[0; 2]; layout.blocks()],
+                force: vec![[0.0; 3]; n],
+                torque: vec![[0.0; 3]; n],
+                masks,
+            }
+        }
+
+        /// The outputs of blocks `blocks` (slots `slots`).
+        fn of(
+            &mut self,
+            layout: &Layout,
+            blocks: Range<usize>,
+            slots: Range<usize>,
+        ) -> PairSums<'_> {
+            PairSums {
+                shear: &mut self.shear[layout.pair_range(blocks.clone())],
+                cross: &mut self.cross[layout.cross_range(blocks.clone())],
+                cross_len: &mut self.cross_len[blocks.clone()],
+                force: &mut self.force[slots.clone()],
+                torque: &mut self.torque[slots],
+                masks: &mut self.masks[layout.mask_range(blocks)],
+            }
+        }
+    }
+
+    #[test]
+    fn parts_given_only_the_slots_they_read_compute_what_the_whole_pass_does() {
+        let (particles, nl, _) = jittered_lattice();
+        let n = particles.len();
+        let mut layout = Layout::default();
+        layout.update(&nl.pairs, n, nl.rebuilds);
+        let (p, mass) = (params(true), vec![0.02; n]);
+        let pass = PairPass {
+            base: 0,
+            position: &particles.position,
+            velocity: &particles.velocity,
+            spin: &particles.spin,
+            radius: &particles.radius,
+            mass: &mass,
+            gravity: [0.0, -9.81, 0.0],
+            pairs: &nl.pairs,
+            layout: &layout,
+            params: &p,
+            dt: 2e-6,
+        };
+        // one part per block: each reads slots of the next block
+        let cuts: Vec<usize> = (0..=layout.blocks()).collect();
+        let mut whole = Outputs::new(&layout, &nl.shear, n);
+        pass.run(whole.of(&layout, 0..layout.blocks(), 0..n), &cuts);
+        let mut parts = Outputs::new(&layout, &nl.shear, n);
+        for w in cuts.windows(2) {
+            let (blocks, first, end) = (w[0]..w[1], w[0] * BLOCK, (w[1] * BLOCK).min(n));
+            let reads = first..layout.reach_before(w[1]).max(end).min(n);
+            assert!(
+                reads.end > end || w[1] == layout.blocks(),
+                "block {} reads no later slot",
+                w[0]
+            );
+            let (x, v, s) = (
+                &particles.position[reads.clone()],
+                &particles.velocity[reads.clone()],
+                &particles.spin[reads.clone()],
+            );
+            // one slot short of what the pairs read: refused
+            let short = std::panic::catch_unwind(|| {
+                let mut copy = Outputs::new(&layout, &nl.shear, n);
+                let r = &x[..x.len() - 1];
+                pass.with_spheres(first, r, v, s).run_blocks(
+                    blocks.clone(),
+                    copy.of(&layout, blocks.clone(), first..end),
+                    end,
+                );
+            });
+            assert!(short.is_err(), "block {} ran without its last slot", w[0]);
+            pass.with_spheres(first, x, v, s).run_blocks(
+                blocks.clone(),
+                parts.of(&layout, blocks, first..end),
+                end,
+            );
+        }
+        assert_eq!(parts.force, whole.force);
+        assert_eq!(parts.torque, whole.torque);
+        assert_eq!(parts.shear, whole.shear);
+        assert_eq!(parts.masks, whole.masks);
+        assert_eq!(parts.cross_len, whole.cross_len);
+        let entry = |c: &Cross| (c.sphere, c.force, c.torque);
+        let touching: u32 = whole.cross_len.iter().flatten().sum();
+        assert!(touching > 100, "{touching} touching cross pairs");
+        for (a, b) in parts.cross.iter().zip(&whole.cross) {
+            assert_eq!(entry(a), entry(b));
         }
     }
 
@@ -995,6 +1230,7 @@ mod tests {
             let mut cross_len = vec![[0; 2]; layout.blocks()];
             let (mut force, mut torque) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
             let run = PairPass {
+                base: 0,
                 position: &particles.position,
                 velocity: &particles.velocity,
                 spin: &particles.spin,

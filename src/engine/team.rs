@@ -6,8 +6,13 @@
 //! after the first has done all the work. [`with_team`] starts `size - 1` helper threads that
 //! spin between passes (yielding after a while), and [`run`] hands part t of a pass to member t
 //! and waits for all of them. Which thread computes what never changes a result.
+//!
+//! Within a pass, members may hand pieces of an array to each other: [`Shared`] lends pieces
+//! of a slice, and [`Handover`] tells the members waiting on a piece that its writer is done.
 
 use std::cell::Cell;
+use std::marker::PhantomData;
+use std::ops::Range;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -46,7 +51,7 @@ thread_local! {
 
 /// Spins (then yields) until `cond` holds.
 #[inline]
-fn wait_until(cond: impl Fn() -> bool) {
+pub(crate) fn wait_until(cond: impl Fn() -> bool) {
     let mut spins = 0u32;
     while !cond() {
         if spins < 1 << 12 {
@@ -159,4 +164,109 @@ pub fn run(task: &(dyn Fn(usize) + Sync)) -> bool {
         panic!("a team thread panicked during a pass");
     }
     true
+}
+
+/// A slice that the members of a team share during one pass, each borrowing the pieces it
+/// reads or writes. The pass must order the borrows so that no piece is written while another
+/// thread borrows any of it (see [`Handover`]); that is the contract of the unsafe methods.
+pub struct Shared<'a, T> {
+    ptr: *mut T,
+    len: usize,
+    _borrow: PhantomData<&'a mut [T]>,
+}
+
+// SAFETY: `Shared` gives out only what `&mut [T]` would, each piece to one thread at a time
+// when written (the contract of `piece_mut`) or to several when read (`piece`).
+unsafe impl<T: Send + Sync> Sync for Shared<'_, T> {}
+// SAFETY: as above.
+unsafe impl<T: Send> Send for Shared<'_, T> {}
+
+impl<'a, T> Shared<'a, T> {
+    /// Shares `slice` until this value is dropped.
+    pub fn new(slice: &'a mut [T]) -> Self {
+        Shared {
+            ptr: slice.as_mut_ptr(),
+            len: slice.len(),
+            _borrow: PhantomData,
+        }
+    }
+
+    /// Length of the shared slice.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True if the shared slice is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The elements `range` to read. Panics if `range` is out of bounds.
+    ///
+    /// # Safety
+    /// No thread may write any element of `range` while the returned slice lives.
+    pub unsafe fn piece(&self, range: Range<usize>) -> &[T] {
+        assert!(
+            range.start <= range.end && range.end <= self.len,
+            "piece {range:?} of {}",
+            self.len
+        );
+        // SAFETY: in bounds (checked); not written meanwhile (the contract).
+        unsafe { std::slice::from_raw_parts(self.ptr.add(range.start), range.len()) }
+    }
+
+    /// The elements `range` to write. Panics if `range` is out of bounds.
+    ///
+    /// # Safety
+    /// No other thread, and no other piece, may read or write any element of `range` while
+    /// the returned slice lives.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn piece_mut(&self, range: Range<usize>) -> &mut [T] {
+        assert!(
+            range.start <= range.end && range.end <= self.len,
+            "piece {range:?} of {}",
+            self.len
+        );
+        // SAFETY: in bounds (checked); borrowed by nothing else meanwhile (the contract).
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(range.start), range.len()) }
+    }
+}
+
+/// A flag per member of a pass: member t raises its flag when it has finished the writes that
+/// the later members wait for, and [`Handover::wait_before`] waits for the flags of all members
+/// before t. A [`Raised`] guard raises the flag when dropped, also when the member's part
+/// panics (the waiting members then go on, and the pass reports the panic).
+pub struct Handover {
+    done: Vec<AtomicBool>,
+}
+
+/// Raises member t's flag of a [`Handover`] when dropped.
+pub struct Raised<'h>(&'h AtomicBool);
+
+impl Drop for Raised<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Release);
+    }
+}
+
+impl Handover {
+    /// Flags for `members` members, all lowered.
+    pub fn new(members: usize) -> Self {
+        Handover {
+            done: (0..members).map(|_| AtomicBool::new(false)).collect(),
+        }
+    }
+
+    /// A guard that raises member `t`'s flag when dropped.
+    pub fn raise_on_drop(&self, t: usize) -> Raised<'_> {
+        Raised(&self.done[t])
+    }
+
+    /// Waits until the members before `t` have raised their flags; what they wrote before is
+    /// then visible to this thread.
+    pub fn wait_before(&self, t: usize) {
+        for flag in &self.done[..t] {
+            wait_until(|| flag.load(Ordering::Acquire));
+        }
+    }
 }
