@@ -345,7 +345,7 @@ impl<'a> PairPass<'a> {
         }
         let simd = simd_available();
         let n = out.force.len();
-        self.check_reads(0..blocks);
+        self.check_bounds(0..blocks, &out);
         if cuts.len() <= 2 {
             self.run_part(0..blocks, out, n, simd);
             return;
@@ -384,22 +384,30 @@ impl<'a> PairPass<'a> {
         }
     }
 
-    /// Asserts the precondition of [`scan`] for blocks `blocks`: the sphere arrays hold every
-    /// slot their pairs refer to.
-    fn check_reads(&self, blocks: Range<usize>) {
-        let (lo, hi) = (
-            blocks.start * BLOCK,
-            self.layout
-                .reach_before(blocks.end)
-                .max((blocks.end * BLOCK).min(self.layout.slots_below)),
-        );
+    /// Asserts the preconditions of [`scan`] and [`PairPass::flush`] for blocks `blocks`
+    /// with outputs `out`: the sphere arrays hold every slot their pairs refer to, and `out`
+    /// the blocks' pairs and spheres.
+    fn check_bounds(&self, blocks: Range<usize>, out: &PairSums<'_>) {
+        let first = blocks.start * BLOCK;
+        let own = (blocks.end * BLOCK).min(self.layout.slots_below);
+        let reads = self.layout.reach_before(blocks.end).max(own);
+        let given = self.base..self.base + self.position.len();
         assert!(
-            self.base <= lo
-                && hi <= self.base + self.position.len()
+            given.start <= first
+                && reads <= given.end
+                && self.velocity.len() == given.len()
+                && self.spin.len() == given.len()
                 && self.layout.slots_below <= self.radius.len(),
-            "pairs of blocks {blocks:?} read sphere slots {lo}..{hi}, given {}..{}",
-            self.base,
-            self.base + self.position.len()
+            "pairs of blocks {blocks:?} read sphere slots {first}..{reads}, given {given:?}"
+        );
+        let spheres = own.saturating_sub(first);
+        assert!(
+            out.shear.len() == self.layout.pair_range(blocks.clone()).len()
+                && out.force.len() >= spheres
+                && out.torque.len() >= spheres,
+            "outputs of blocks {blocks:?} hold {} pairs and {} spheres",
+            out.shear.len(),
+            out.force.len().min(out.torque.len())
         );
     }
 
@@ -408,7 +416,7 @@ impl<'a> PairPass<'a> {
     /// spheres. The sphere arrays need to hold only slots `blocks.start * BLOCK` to
     /// [`Layout::reach_before`]`(blocks.end)` (and to the blocks' end).
     pub fn run_blocks(&self, blocks: Range<usize>, out: PairSums<'_>, part_end: usize) {
-        self.check_reads(blocks.clone());
+        self.check_bounds(blocks.clone(), &out);
         self.run_part(blocks, out, part_end, simd_available());
     }
 
@@ -461,7 +469,7 @@ impl<'a> PairPass<'a> {
         let mut done = 0;
         for first in (0..pairs.len()).step_by(SCAN) {
             let end = (first + SCAN).min(pairs.len());
-            // SAFETY: `run` checked the pair indices against the sphere arrays.
+            // SAFETY: `check_bounds` checked the pair indices against the sphere arrays.
             unsafe {
                 scan(
                     &pairs[first..end],
@@ -477,14 +485,16 @@ impl<'a> PairPass<'a> {
             while found.count - done >= LANES {
                 let at = done % HITS;
                 let batch = &found.hits[at..at + LANES];
-                self.flush::<T>(batch, lo, pairs, &mut out, &mut cross);
+                // SAFETY: the hits are pairs of the block, checked by `check_bounds`.
+                unsafe { self.flush::<T>(batch, lo, pairs, &mut out, &mut cross) };
                 done += LANES;
             }
         }
         if done < found.count {
             let at = done % HITS;
             let rest = &found.hits[at..at + found.count - done];
-            self.flush::<T>(rest, lo, pairs, &mut out, &mut cross);
+            // SAFETY: as above.
+            unsafe { self.flush::<T>(rest, lo, pairs, &mut out, &mut cross) };
         }
         let work = (pairs.len() + 4 * found.count) as u32;
         out.cross_len[0] = [cross.local as u32, cross.remote as u32];
@@ -494,8 +504,15 @@ impl<'a> PairPass<'a> {
     /// Evaluates the touching pairs `hits` (local pair indices) of the block starting at slot
     /// `lo`, [`LANES`] at a time, and adds their forces in pair order; cross pairs go to the
     /// cross lists that `cross` fills.
+    ///
+    /// # Safety
+    /// Every hit must be below `pairs.len()` and `out.shear.len()`; the pairs' spheres must be
+    /// in the slots of the pass's sphere arrays and `radius`, their first spheres in the block
+    /// and their second below `lo + out.force.len()` if in the block (checked once per pass by
+    /// [`PairPass::check_bounds`]): the loads and sums are unchecked (the checks cost about 5 %
+    /// of the pair pass).
     #[inline(always)]
-    fn flush<T: Lanes>(
+    unsafe fn flush<T: Lanes>(
         &self,
         hits: &[u32],
         lo: usize,
@@ -507,10 +524,14 @@ impl<'a> PairPass<'a> {
             // spare lanes repeat the first contact; their results are dropped
             let k: [usize; LANES] =
                 std::array::from_fn(|l| batch[if l < batch.len() { l } else { 0 }] as usize);
-            let i: [usize; LANES] = std::array::from_fn(|l| pairs[k[l]].i as usize);
-            let j: [usize; LANES] = std::array::from_fn(|l| pairs[k[l]].j as usize);
+            // SAFETY (this function's, for every unchecked access below): see its contract.
+            let pair: [Pair; LANES] =
+                std::array::from_fn(|l| unsafe { *pairs.get_unchecked(k[l]) });
+            let i: [usize; LANES] = pair.map(|p| p.i as usize);
+            let j: [usize; LANES] = pair.map(|p| p.j as usize);
+            let load = |v: &[f64], slot: usize| unsafe { *v.get_unchecked(slot) };
             let at = |v: &[[f64; 3]], slots: &[usize; LANES]| {
-                V3::<T>::gather(std::array::from_fn(|l| v[slots[l]]))
+                V3::<T>::gather(slots.map(|s| unsafe { *v.get_unchecked(s) }))
             };
             let base = self.base;
             let (wi, wj) = (i.map(|s| s - base), j.map(|s| s - base));
@@ -521,9 +542,9 @@ impl<'a> PairPass<'a> {
                 velocity_j: at(self.velocity, &wj),
                 spin_i: at(self.spin, &wi),
                 spin_j: at(self.spin, &wj),
-                radius_i: T::from_array(std::array::from_fn(|l| self.radius[i[l]])),
-                radius_j: T::from_array(std::array::from_fn(|l| self.radius[j[l]])),
-                shear: V3::<T>::gather(std::array::from_fn(|l| out.shear[k[l]])),
+                radius_i: T::from_array(i.map(|s| load(self.radius, s))),
+                radius_j: T::from_array(j.map(|s| load(self.radius, s))),
+                shear: at(out.shear, &k),
             };
             let result = kernel(&input, self.params, self.dt, true);
             let force = result.force.scatter();
@@ -531,16 +552,18 @@ impl<'a> PairPass<'a> {
             let torque_j = result.torque_j.scatter();
             let shear = result.shear.scatter();
             let hi = lo + BLOCK;
-            for (l, &k) in batch.iter().enumerate() {
-                let k = k as usize;
-                let (i, j) = (pairs[k].i as usize - lo, pairs[k].j as usize);
-                out.shear[k] = shear[l];
-                out.force[i] = add(out.force[i], force[l]);
-                out.torque[i] = add(out.torque[i], torque_i[l]);
+            let sum = |v: &mut [[f64; 3]], slot: usize, op: fn(_, _) -> _, x: [f64; 3]| {
+                let s = unsafe { v.get_unchecked_mut(slot) };
+                *s = op(*s, x);
+            };
+            for l in 0..batch.len() {
+                let (k, i, j) = (k[l], i[l] - lo, j[l]);
+                unsafe { *out.shear.get_unchecked_mut(k) = shear[l] };
+                sum(out.force, i, add, force[l]);
+                sum(out.torque, i, add, torque_i[l]);
                 if j < hi {
-                    let j = j - lo;
-                    out.force[j] = sub(out.force[j], force[l]);
-                    out.torque[j] = add(out.torque[j], torque_j[l]);
+                    sum(out.force, j - lo, sub, force[l]);
+                    sum(out.torque, j - lo, add, torque_j[l]);
                 } else {
                     let entry = Cross {
                         sphere: j as u32,
