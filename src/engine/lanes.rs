@@ -35,6 +35,8 @@ pub trait Lanes:
     fn where_gt(a: Self, b: Self, yes: Self, no: Self) -> Self;
     /// True if a > b in any lane (false in a lane where either is NaN).
     fn any_gt(a: Self, b: Self) -> bool;
+    /// Bit l set where a > b in lane l (not where either is NaN).
+    fn gt_bits(a: Self, b: Self) -> u32;
     /// Per lane: `yes` where a != b (true when either is NaN), else `no`.
     fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self;
     /// Per lane: `yes` where a == b, else `no`.
@@ -139,6 +141,10 @@ impl Lanes for Portable {
     #[inline(always)]
     fn any_gt(a: Self, b: Self) -> bool {
         (0..LANES).any(|l| a.0[l] > b.0[l])
+    }
+    #[inline(always)]
+    fn gt_bits(a: Self, b: Self) -> u32 {
+        (0..LANES).fold(0, |bits, l| bits | ((a.0[l] > b.0[l]) as u32) << l)
     }
     #[inline(always)]
     fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self {
@@ -284,6 +290,16 @@ mod avx {
                 any |= unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(a.0[r], b.0[r])) };
             }
             any != 0
+        }
+        #[inline(always)]
+        fn gt_bits(a: Self, b: Self) -> u32 {
+            let mut bits = 0;
+            for r in 0..REGS {
+                // SAFETY: see the module doc.
+                let m = unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(a.0[r], b.0[r])) };
+                bits |= (m as u32) << (4 * r);
+            }
+            bits
         }
         #[inline(always)]
         fn where_ne(a: Self, b: Self, yes: Self, no: Self) -> Self {

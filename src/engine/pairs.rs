@@ -471,7 +471,7 @@ impl<'a> PairPass<'a> {
             let end = (first + SCAN).min(pairs.len());
             // SAFETY: `check_bounds` checked the pair indices against the sphere arrays.
             unsafe {
-                scan(
+                scan::<T>(
                     &pairs[first..end],
                     first as u32,
                     self.base,
@@ -598,7 +598,7 @@ impl<'a> PairPass<'a> {
 /// unchecked.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn scan(
+unsafe fn scan<T: Lanes>(
     pairs: &[Pair],
     first: u32,
     base: usize,
@@ -614,7 +614,25 @@ unsafe fn scan(
     // reset after the loop, so that the loop itself stores nothing per pair but its `hits`
     // entry
     let mut now = 0u16;
-    for (k, pair) in pairs.iter().enumerate() {
+    let whole = pairs.len() / LANES * LANES;
+    for (g, group) in pairs[..whole].chunks_exact(LANES).enumerate() {
+        let k0 = g * LANES;
+        let i: [usize; LANES] = std::array::from_fn(|l| group[l].i as usize);
+        let j: [usize; LANES] = std::array::from_fn(|l| group[l].j as usize);
+        // SAFETY: see the function's contract.
+        let at = |s: usize| unsafe { *position.get_unchecked(s - base) };
+        let r = |s: usize| unsafe { *radius.get_unchecked(s) };
+        let d = V3::<T>::gather(j.map(at)) - V3::<T>::gather(i.map(at));
+        let reach = T::from_array(i.map(r)) + T::from_array(j.map(r));
+        // d . d < reach^2, lane by lane (false for NaN)
+        let bits = T::gt_bits(reach * reach, d.dot(d));
+        for l in 0..LANES {
+            hits[*count & (HITS - 1)] = first + (k0 + l) as u32;
+            *count += ((bits >> l) & 1) as usize;
+        }
+        now |= (bits as u16) << k0;
+    }
+    for (k, pair) in pairs.iter().enumerate().skip(whole) {
         let (i, j) = (pair.i as usize, pair.j as usize);
         debug_assert!(i >= base && j - base < position.len() && j < radius.len());
         // SAFETY: see the function's contract.
@@ -1155,6 +1173,45 @@ mod tests {
                 masks: &mut self.masks[layout.mask_range(blocks)],
             }
         }
+    }
+
+    #[test]
+    fn portable_and_avx_lanes_give_the_same_pass_bit_for_bit() {
+        if !simd_available() {
+            return;
+        }
+        let (particles, nl, _) = jittered_lattice();
+        let n = particles.len();
+        let mut layout = Layout::default();
+        layout.update(&nl.pairs, n, nl.rebuilds);
+        let (p, mass) = (params(true), vec![0.02; n]);
+        let pass = PairPass {
+            base: 0,
+            position: &particles.position,
+            velocity: &particles.velocity,
+            spin: &particles.spin,
+            radius: &particles.radius,
+            mass: &mass,
+            gravity: [0.0, -9.81, 0.0],
+            pairs: &nl.pairs,
+            layout: &layout,
+            params: &p,
+            dt: 2e-6,
+        };
+        let run = |simd: bool| {
+            let mut out = Outputs::new(&layout, &nl.shear, n);
+            let blocks = 0..layout.blocks();
+            pass.run_part(blocks.clone(), out.of(&layout, blocks, 0..n), n, simd);
+            out
+        };
+        let (portable, avx) = (run(false), run(true));
+        let touching = avx.masks.iter().map(|m| m.count_ones()).sum::<u32>();
+        assert!(touching > 500, "{touching} touching pairs");
+        assert_eq!(portable.force, avx.force);
+        assert_eq!(portable.torque, avx.torque);
+        assert_eq!(portable.shear, avx.shear);
+        assert_eq!(portable.masks, avx.masks);
+        assert_eq!(portable.cross_len, avx.cross_len);
     }
 
     #[test]
