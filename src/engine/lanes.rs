@@ -172,9 +172,9 @@ pub use avx::Avx;
 #[cfg(target_arch = "x86_64")]
 mod avx {
     //! AVX intrinsics. Every function here is `#[inline(always)]` and is only ever inlined into
-    //! a function compiled with `#[target_feature(enable = "avx2")]` that runs after the CPU
-    //! has been checked (see `super::super::pairs`); that is what makes the `unsafe` blocks
-    //! sound.
+    //! a function compiled with `#[target_feature(enable = "avx2,popcnt,bmi1")]` (or just
+    //! `avx2`) that runs after the CPU has been checked (see `super::super::pairs`); that is what
+    //! makes the `unsafe` blocks sound.
 
     use super::{Lanes, LANES};
     use crate::contact::CBRT_MAGIC;

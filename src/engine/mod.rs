@@ -1475,15 +1475,15 @@ impl Gather<'_> {
         }
         #[cfg(target_arch = "x86_64")]
         if pairs::simd_available() {
-            // SAFETY: the CPU has AVX2.
+            // SAFETY: the CPU has AVX2, POPCNT and BMI1 (`simd_available`).
             return unsafe { self.chunk_avx2(part) };
         }
         self.chunk_lanes::<lanes::Portable>(part)
     }
 
-    /// [`Gather::chunk_lanes`] with AVX lanes, compiled for AVX2.
+    /// [`Gather::chunk_lanes`] with AVX lanes, compiled for AVX2, POPCNT and BMI1.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
     unsafe fn chunk_avx2(&self, part: GatherPart<'_>) -> bool {
         self.chunk_lanes::<lanes::Avx>(part)
     }

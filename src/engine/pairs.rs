@@ -427,7 +427,7 @@ impl<'a> PairPass<'a> {
             let (one, r) = rest.split_front(self.layout, b, b + 1);
             rest = r;
             if simd {
-                // SAFETY: `simd` is true only when the CPU reports AVX2.
+                // SAFETY: `simd` is true only when the CPU reports AVX2, POPCNT and BMI1.
                 #[cfg(target_arch = "x86_64")]
                 unsafe {
                     self.block_avx2(b, one, part_end)
@@ -438,9 +438,9 @@ impl<'a> PairPass<'a> {
         }
     }
 
-    /// [`PairPass::block`] with AVX lanes, compiled for AVX2.
+    /// [`PairPass::block`] with AVX lanes, compiled for AVX2, POPCNT and BMI1.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
     unsafe fn block_avx2(&self, b: usize, out: PairSums<'_>, part_end: usize) {
         self.block::<Avx>(b, out, part_end)
     }
@@ -744,11 +744,14 @@ pub fn gravity_force(gravity: [f64; 3], mass: f64) -> [f64; 3] {
     add(super::state::scale(gravity, mass), [0.0; 3])
 }
 
-/// True when the CPU can run the AVX2 builds of the kernel.
+/// True when the CPU can run the AVX2 builds of the kernel (compiled for AVX2, POPCNT and
+/// BMI1, which every CPU with AVX2 has: bit counts and trailing zeros in one instruction).
 pub(crate) fn simd_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("popcnt")
+            && std::is_x86_feature_detected!("bmi1")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
