@@ -163,7 +163,8 @@ pub struct Simulation {
     block_cuts: Vec<usize>,
     #[serde(skip)]
     slot_cuts: Vec<usize>,
-    /// Per-sphere sums of gravity and the own-block pair forces, and of the pair torques.
+    /// Per-sphere sums of gravity and the own-block pair forces, and of the pair torques,
+    /// completed by the gather; then swapped with the particles' forces and torques.
     #[serde(skip)]
     sum_force: Vec<[f64; 3]>,
     #[serde(skip)]
@@ -615,6 +616,9 @@ impl Simulation {
             self.timings.gather += clock.elapsed().as_secs_f64();
             due
         };
+        // the completed sums are the new forces; the old forces' room takes the next sums
+        std::mem::swap(&mut self.particles.force, &mut self.sum_force);
+        std::mem::swap(&mut self.particles.torque, &mut self.sum_torque);
         self.rebuild_due |= due | stale;
         self.drifted = drift_next;
     }
@@ -864,8 +868,9 @@ pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
 }
 
 /// The particle arrays that the gather pass updates (all slots, or those of a part): centres
-/// (m), velocities (m/s), spins (rad/s), forces and torques (N, N m; the last step's on
-/// entry) and wall springs (N, `n_walls` per sphere).
+/// (m), velocities (m/s), spins (rad/s), the last step's forces and torques (N, N m; only
+/// read: the completed pair sums become the new ones) and wall springs (N, `n_walls` per
+/// sphere).
 struct GatherArrays<'s> {
     position: &'s mut [[f64; 3]],
     velocity: &'s mut [[f64; 3]],
@@ -1433,8 +1438,9 @@ struct WallOut {
 }
 
 /// The spheres from slot `first` on that one call of the gather pass updates: their pair sums
-/// (gravity plus own-block pair forces, N, and pair torques, N m; see [`pairs`]), their force
-/// and torque (N, N m; old on entry, new on return), velocity and spin (predicted on entry,
+/// (gravity plus own-block pair forces, N, and pair torques, N m; see [`pairs`]; completed
+/// here into the new force and torque), their last step's force and torque (N, N m; only
+/// read), velocity and spin (predicted on entry,
 /// end of step on return, or the next step's prediction), centres (moved only by the next
 /// step's drift) and wall springs (N, `n_walls` per sphere).
 struct GatherPart<'s> {
@@ -1616,8 +1622,6 @@ impl Gather<'_> {
             // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
             velocity[k] = add(velocity[k], scale(sub(f, force[k]), half * inv_mass[k]));
             spin[k] = add(spin[k], scale(sub(t, torque[k]), half * inv_inertia[k]));
-            force[k] = f;
-            torque[k] = t;
             if let Some(next) = &self.next {
                 let (x, v, w) = (&mut position[k], &mut velocity[k], &mut spin[k]);
                 next.sphere(x, v, w, f, t, inv_mass[k], inv_inertia[k]);
