@@ -1643,12 +1643,12 @@ impl Gather<'_> {
         out: &mut [WallOut; WALL_HITS],
     ) {
         use lanes::{LANES, V3};
+        let mut of_kind = [0usize; WALL_HITS];
         for kind in [
             PairKind::SphereBase,
             PairKind::SphereWall,
             PairKind::SphereSphere,
         ] {
-            let mut of_kind = [0usize; WALL_HITS];
             let mut m = 0;
             for (h, hit) in hits.iter().enumerate() {
                 of_kind[m] = h;

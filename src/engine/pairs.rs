@@ -423,17 +423,23 @@ impl<'a> PairPass<'a> {
     /// Blocks `blocks`, one after the other, of the part of the slots that ends at `part_end`.
     fn run_part(&self, blocks: Range<usize>, out: PairSums<'_>, part_end: usize, simd: bool) {
         let mut rest = out;
+        // the ring is filled before it is read: made once for all the blocks
+        let mut found = Found {
+            hits: [0; HITS],
+            count: 0,
+        };
         for b in blocks {
             let (one, r) = rest.split_front(self.layout, b, b + 1);
             rest = r;
+            found.count = 0;
             if simd {
                 // SAFETY: `simd` is true only when the CPU reports AVX2, POPCNT and BMI1.
                 #[cfg(target_arch = "x86_64")]
                 unsafe {
-                    self.block_avx2(b, one, part_end)
+                    self.block_avx2(b, one, part_end, &mut found)
                 }
             } else {
-                self.block::<Portable>(b, one, part_end);
+                self.block::<Portable>(b, one, part_end, &mut found);
             }
         }
     }
@@ -441,14 +447,14 @@ impl<'a> PairPass<'a> {
     /// [`PairPass::block`] with AVX lanes, compiled for AVX2, POPCNT and BMI1.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,popcnt,bmi1")]
-    unsafe fn block_avx2(&self, b: usize, out: PairSums<'_>, part_end: usize) {
-        self.block::<Avx>(b, out, part_end)
+    unsafe fn block_avx2(&self, b: usize, out: PairSums<'_>, part_end: usize, found: &mut Found) {
+        self.block::<Avx>(b, out, part_end, found)
     }
 
     /// The pairs of block `b`, of the part of the slots ending at `part_end`; `out` holds the
     /// block's pairs, cross lists and spheres.
     #[inline(always)]
-    fn block<T: Lanes>(&self, b: usize, mut out: PairSums<'_>, part_end: usize) {
+    fn block<T: Lanes>(&self, b: usize, mut out: PairSums<'_>, part_end: usize, found: &mut Found) {
         let lo = b * BLOCK;
         let first_pair = self.layout.pair_start[b] as usize;
         let pairs = &self.pairs[first_pair..first_pair + out.shear.len()];
@@ -456,10 +462,6 @@ impl<'a> PairPass<'a> {
             *f = gravity_force(self.gravity, self.mass[lo + k]);
         }
         out.torque.fill([0.0; 3]);
-        let mut found = Found {
-            hits: [0; HITS],
-            count: 0,
-        };
         let mut cross = CrossFill {
             part_end,
             local: 0,
@@ -478,7 +480,7 @@ impl<'a> PairPass<'a> {
                     self.position,
                     self.radius,
                     &mut out.shear[first..end],
-                    &mut found,
+                    found,
                     &mut out.masks[first / SCAN],
                 )
             };
