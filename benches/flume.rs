@@ -45,7 +45,8 @@ fn main() {
             let wall = start.elapsed().as_secs_f64();
             println!(
                 "  {threads} thread(s), {}; {} rebuilds",
-                sim.timings, sim.neighbors.rebuilds
+                sim.timings,
+                sim.neighbors().rebuilds
             );
             (
                 particle_steps as f64 / wall,

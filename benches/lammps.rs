@@ -235,7 +235,7 @@ fn main() {
             "{} steps, {} spheres at the end, {} rebuilds, {} removed",
             sim.steps,
             sim.len(),
-            sim.neighbors.rebuilds,
+            sim.neighbors().rebuilds,
             sim.removed.len()
         );
         println!("wall seconds per simulated second: {:.1}", secs / sim.time);

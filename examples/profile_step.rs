@@ -43,9 +43,9 @@ fn main() {
         "{steps} steps of {} spheres in {wall:.2} s: {:.3e} particle-steps/s; at the end {} candidate pairs, {} touching, {} rebuilds",
         sim.len(),
         (steps * sim.len() as u64) as f64 / wall,
-        sim.neighbors.pairs.len(),
+        sim.neighbors().pairs.len(),
         sim.contact_count(),
-        sim.neighbors.rebuilds,
+        sim.neighbors().rebuilds,
     );
     // FNV-1a over the bits of every centre and velocity: equal digests, equal states
     let mut digest = 0xcbf2_9ce4_8422_2325u64;

@@ -492,6 +492,14 @@ fn load_checkpoint(path: &Path, fingerprint: &str) -> Result<Option<Checkpoint>>
             format!("unreadable checkpoint ({e}); delete it to start afresh"),
         )
     })?;
+    if let Err(e) = c.sim.check_restored() {
+        return Err(Error::input(
+            path,
+            0,
+            "checkpoint",
+            format!("inconsistent checkpoint ({e}); delete it to start afresh"),
+        ));
+    }
     if c.fingerprint != fingerprint {
         return Err(Error::input(path, 0, "fingerprint", "this checkpoint was made with other inputs (scene, packing, friction or options) or another flumecal version; use another --out folder or delete the checkpoint"));
     }

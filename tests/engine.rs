@@ -289,7 +289,7 @@ fn frictionless_elastic_box_conserves_energy_to_1e4_over_1e5_steps() {
         worst = worst.max((e - e0).abs() / e0.abs());
     }
     assert!(
-        sim.neighbors.rebuilds > 10,
+        sim.neighbors().rebuilds > 10,
         "the test must exercise rebuilds"
     );
     assert!(worst < 1e-4, "relative energy drift {worst}");
@@ -303,7 +303,7 @@ fn isolated_cluster_conserves_momentum_to_round_off() {
     let scale: f64 = (0..particles.len()).map(|k| particles.mass(k)).sum();
     let mut sim = Simulation::new(particles, vec![], c, settings(2e-6, [0.0; 3])).unwrap();
     sim.run_steps(20_000).unwrap();
-    assert!(sim.contact_count() > 0 || sim.neighbors.rebuilds > 1);
+    assert!(sim.contact_count() > 0 || sim.neighbors().rebuilds > 1);
     let p1 = sim.particles.momentum();
     for a in 0..3 {
         // round-off: 1e-12 of the total mass times 1 m/s
@@ -361,8 +361,9 @@ fn five_hundred_spheres_settle_in_a_box() {
     assert!(max_speed < 0.01, "still moving at {max_speed} m/s");
 }
 
-/// The particles after `steps` steps of 1500 spheres falling in a box, on `threads` threads.
-fn box_run(threads: usize, steps: u64) -> Particles {
+/// The particles after `steps` steps of 1500 spheres falling in a box, on `threads` threads,
+/// and the slots gathered after a hand-over between threads (see `PassTimes::handed_over`).
+fn box_run(threads: usize, steps: u64) -> (Particles, u64) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -379,24 +380,32 @@ fn box_run(threads: usize, steps: u64) -> Particles {
         )
         .unwrap();
         s.run_steps(steps).unwrap();
-        s.particles
+        (s.particles, s.timings.handed_over)
     })
 }
 
 #[test]
 fn same_result_on_one_and_two_threads_and_twice() {
-    let one = box_run(1, 3000);
-    assert_eq!(one, box_run(1, 3000), "two runs on one thread differ");
-    assert_eq!(one, box_run(2, 3000), "one and two threads differ");
+    let (one, _) = box_run(1, 3000);
+    assert_eq!(one, box_run(1, 3000).0, "two runs on one thread differ");
+    let (two, handed_over) = box_run(2, 3000);
+    assert_eq!(one, two, "one and two threads differ");
+    assert!(
+        handed_over > 0,
+        "no slot handed over between the two threads"
+    );
 }
 
-/// Six blocks in three or four parts: more than one part gets its first slots handed over
-/// by the part before (see the engine's fused pass).
+/// Six blocks in three or four parts, 3000 steps: the pairs of a part reach into the slots of
+/// the next, which are handed over (see the engine's fused pass).
 #[test]
 fn same_result_on_three_and_four_threads() {
-    let one = box_run(1, 400);
-    assert_eq!(one, box_run(3, 400), "one and three threads differ");
-    assert_eq!(one, box_run(4, 400), "one and four threads differ");
+    let (one, _) = box_run(1, 3000);
+    for threads in [3, 4] {
+        let (many, handed_over) = box_run(threads, 3000);
+        assert_eq!(one, many, "one and {threads} threads differ");
+        assert!(handed_over > 0, "no slot handed over on {threads} threads");
+    }
 }
 
 /// More than 64 walls (beyond the per-sphere wall masks) take the scalar wall path; far walls

@@ -87,6 +87,9 @@ pub struct PassTimes {
     pub pairs: f64,
     /// Cross lists, walls, second half kick and the next step's drift where fused (s).
     pub gather: f64,
+    /// Sphere slots that a thread gathered only after waiting for the earlier threads' pairs,
+    /// which reach into them (summed over passes; see `fused_pass`).
+    pub handed_over: u64,
 }
 
 impl PassTimes {
@@ -97,6 +100,7 @@ impl PassTimes {
             rebuild: self.rebuild - earlier.rebuild,
             pairs: self.pairs - earlier.pairs,
             gather: self.gather - earlier.gather,
+            handed_over: self.handed_over - earlier.handed_over,
         }
     }
 }
@@ -122,8 +126,9 @@ pub struct Simulation {
     pub contact: ContactTable,
     /// Integrator settings.
     pub settings: EngineSettings,
-    /// Verlet list and sphere-sphere contact history.
-    pub neighbors: NeighborList,
+    /// Verlet list and sphere-sphere contact history (read it through
+    /// [`Simulation::neighbors`]: only a rebuild may change the list).
+    pub(crate) neighbors: NeighborList,
     /// Stored tangential spring force of each (sphere, wall) pair, index sphere * walls + wall (N).
     pub wall_shear: Vec<[f64; 3]>,
     /// Simulated time (s).
@@ -293,6 +298,27 @@ impl Simulation {
         } else {
             1
         }
+    }
+
+    /// The Verlet list and the sphere-sphere contact history.
+    pub fn neighbors(&self) -> &NeighborList {
+        &self.neighbors
+    }
+
+    /// Checks what a simulation read from a file must hold beyond its fields' types: the
+    /// pair list in the order the pair pass relies on, with one spring per pair (see
+    /// [`neighbor::check_pairs`]).
+    pub fn check_restored(&self) -> std::result::Result<(), String> {
+        let nl = &self.neighbors;
+        neighbor::check_pairs(&nl.pairs, self.particles.len())?;
+        if nl.shear.len() != nl.pairs.len() {
+            return Err(format!(
+                "{} springs for {} pairs",
+                nl.shear.len(),
+                nl.pairs.len()
+            ));
+        }
+        Ok(())
     }
 
     /// Advances one time step.
@@ -465,7 +491,8 @@ impl Simulation {
     /// The pair pass (blocks and cross lists, see [`pairs`]), then per sphere its cross-list
     /// entries, walls and the second half kick (none when `kick` is false: the initial forces),
     /// and when `drift_next` is set, the kick and drift of the next step (see
-    /// [`Simulation::kick_drift`]).
+    /// [`Simulation::kick_drift`]). The completed sums then become the particles' forces and
+    /// torques (the arrays are swapped).
     fn compute_forces(&mut self, kick: bool, drift_next: bool) {
         let walls_changed = match &self.near_for {
             Some(keys) => {
@@ -576,9 +603,10 @@ impl Simulation {
         };
         let clock = std::time::Instant::now();
         let due = if parallel && team::size() == Some(threads) {
-            let (due, pairs_seconds) =
+            let (due, pairs_seconds, handed_over) =
                 fused_pass(&pass, &ctx, sums, gather, block_cuts, &self.slot_cuts);
             self.timings.pairs += pairs_seconds;
+            self.timings.handed_over += handed_over;
             self.timings.gather += clock.elapsed().as_secs_f64() - pairs_seconds;
             due
         } else {
@@ -947,8 +975,9 @@ struct FusedPart<'s> {
 
 /// The pair pass and the gather pass of a step as one pass of the current team, part t of
 /// `block_cuts` (slots `slot_cuts[t]..slot_cuts[t + 1]`) on member t; returns whether the
-/// drift made a rebuild due, and the seconds member 0 spent on its pairs. Requires a team of
-/// `block_cuts.len() - 1` members. The results are those of the two passes run one after
+/// drift made a rebuild due, the seconds member 0 spent on its pairs, and the number of slots
+/// gathered after a wait (see below). Requires a team of `block_cuts.len() - 1` members. The
+/// results are those of the two passes run one after
 /// the other, bit for bit: every sphere's sums are added in the same order.
 ///
 /// A member goes from its pairs straight on to its spheres instead of waiting for all pairs
@@ -966,7 +995,7 @@ fn fused_pass(
     gather: GatherArrays<'_>,
     block_cuts: &[usize],
     slot_cuts: &[usize],
-) -> (bool, f64) {
+) -> (bool, f64, u64) {
     use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
     let layout = pass.layout;
     let parts = block_cuts.len() - 1;
@@ -1028,6 +1057,7 @@ fn fused_pass(
     let pairs_done = team::Handover::new(parts);
     let due = AtomicBool::new(false);
     let pairs_seconds = AtomicU64::new(0);
+    let handed_over = AtomicU64::new(0);
     broadcast_parts(own, |o| {
         let t = o.member;
         let (b0, b1) = (block_cuts[t], block_cuts[t + 1]);
@@ -1072,6 +1102,7 @@ fn fused_pass(
         // slots from `mid` on: no earlier member's pairs read them or add entries to them
         let mid = layout.reach_before(b0).clamp(first, end);
         let k = mid - first;
+        handed_over.fetch_add(k as u64, Ordering::Relaxed);
         let (sum_force_b, sum_force_a) = o.sum_force.split_at_mut(k);
         let (sum_torque_b, sum_torque_a) = o.sum_torque.split_at_mut(k);
         let (force_b, force_a) = o.force.split_at_mut(k);
@@ -1120,7 +1151,11 @@ fn fused_pass(
             due.store(true, Ordering::Relaxed);
         }
     });
-    (due.into_inner(), f64::from_bits(pairs_seconds.into_inner()))
+    (
+        due.into_inner(),
+        f64::from_bits(pairs_seconds.into_inner()),
+        handed_over.into_inner(),
+    )
 }
 
 /// Splits `v` into consecutive pieces at the slot boundaries `cuts` (first 0, last v.len()

@@ -210,6 +210,24 @@ fn bounds(positions: &[[f64; 3]], cell: f64) -> ([f64; 3], [usize; 3]) {
     (lo, dims)
 }
 
+/// Checks what the pair pass relies on (its unchecked loads and sums): `pairs` sorted by first
+/// sphere, each pair's first sphere below its second and the second below `n`. A list made
+/// by [`NeighborList::rebuild`] always is; one read from a file may not be.
+pub fn check_pairs(pairs: &[Pair], n: usize) -> std::result::Result<(), String> {
+    let mut last = 0;
+    for (k, p) in pairs.iter().enumerate() {
+        if p.i < last || p.i >= p.j || p.j as usize >= n {
+            return Err(format!(
+                "pair {k} ({}, {}) breaks the order of the pair list (first spheres \
+                 non-decreasing, first below second, second below {n})",
+                p.i, p.j
+            ));
+        }
+        last = p.i;
+    }
+    Ok(())
+}
+
 /// A permutation of slots in cell order (x-major), for memory locality.
 pub fn spatial_order(particles: &Particles, cell: f64) -> Vec<u32> {
     let (lo, dims) = bounds(&particles.position, cell);
@@ -295,6 +313,37 @@ mod tests {
         nl.shear[0] = [0.0; 3];
         nl.rebuild(&q, &by_id(&q.id, &q), &mut grid);
         assert_eq!(nl.shear[0], [0.0; 3]);
+    }
+
+    #[test]
+    fn a_rebuilt_list_is_in_the_order_the_pair_pass_needs_and_others_are_refused() {
+        let (p, _) = random_box(0.1, 7, |k| k, |_| 0.008);
+        let mut nl = NeighborList::new(0.0016);
+        nl.rebuild(&p, &[], &mut Grid::default());
+        assert!(nl.pairs.len() > 100, "{} pairs", nl.pairs.len());
+        let n = p.len();
+        assert_eq!(check_pairs(&nl.pairs, n), Ok(()));
+        let k = nl.pairs.len() / 2;
+        let mut reversed = nl.pairs.clone();
+        reversed[k] = Pair {
+            i: reversed[k].j,
+            j: reversed[k].i,
+        };
+        assert!(
+            check_pairs(&reversed, n).is_err(),
+            "a pair with i > j passed"
+        );
+        let mut unsorted = nl.pairs.clone();
+        unsorted.swap(0, nl.pairs.len() - 1);
+        assert!(
+            check_pairs(&unsorted, n).is_err(),
+            "an unsorted list passed"
+        );
+        let beyond = [Pair { i: 0, j: n as u32 }];
+        assert!(
+            check_pairs(&beyond, n).is_err(),
+            "a slot beyond the spheres passed"
+        );
     }
 
     #[test]

@@ -201,11 +201,17 @@ impl Layout {
     }
 
     /// Re-derives the layout for `pairs` (sorted by (i, j)) of `n` spheres unless it is
-    /// already the one for list rebuild `rebuilds`; true if it did.
+    /// already the one for list rebuild `rebuilds`; true if it did. Panics if the pairs are not
+    /// in the order of [`super::neighbor::check_pairs`] (a list from `NeighborList::rebuild`
+    /// always is; the simulation checks a restored one first).
     pub fn update(&mut self, pairs: &[Pair], n: usize, rebuilds: u64) -> bool {
         let key = (rebuilds, pairs.len(), n);
         if self.made_for == Some(key) {
             return false;
+        }
+        // what `check_bounds` does not check and the unchecked loads and sums rely on
+        if let Err(e) = super::neighbor::check_pairs(pairs, n) {
+            panic!("{e}");
         }
         let blocks = n.div_ceil(BLOCK);
         self.pair_start.clear();
@@ -338,7 +344,7 @@ impl<'a> PairPass<'a> {
     /// Runs all blocks: on the calling thread when `cuts` has a single part, else part t of
     /// `cuts` (see [`Layout::cuts`]) on thread t of the current team, if any (else through
     /// rayon::join).
-    pub fn run(&self, out: PairSums<'_>, cuts: &[usize]) {
+    pub(crate) fn run(&self, out: PairSums<'_>, cuts: &[usize]) {
         let blocks = self.layout.blocks();
         if blocks == 0 {
             return;
@@ -415,7 +421,7 @@ impl<'a> PairPass<'a> {
     /// of the slots that ends at `part_end`; `out` holds their pairs, cross lists and
     /// spheres. The sphere arrays need to hold only slots `blocks.start * BLOCK` to
     /// [`Layout::reach_before`]`(blocks.end)` (and to the blocks' end).
-    pub fn run_blocks(&self, blocks: Range<usize>, out: PairSums<'_>, part_end: usize) {
+    pub(crate) fn run_blocks(&self, blocks: Range<usize>, out: PairSums<'_>, part_end: usize) {
         self.check_bounds(blocks.clone(), &out);
         self.run_part(blocks, out, part_end, simd_available());
     }
@@ -487,7 +493,8 @@ impl<'a> PairPass<'a> {
             while found.count - done >= LANES {
                 let at = done % HITS;
                 let batch = &found.hits[at..at + LANES];
-                // SAFETY: the hits are pairs of the block, checked by `check_bounds`.
+                // SAFETY: the hits are pairs of the block, their bounds checked by
+                // `check_bounds` and their order by `Layout::update`.
                 unsafe { self.flush::<T>(batch, lo, pairs, &mut out, &mut cross) };
                 done += LANES;
             }
@@ -510,9 +517,10 @@ impl<'a> PairPass<'a> {
     /// # Safety
     /// Every hit must be below `pairs.len()` and `out.shear.len()`; the pairs' spheres must be
     /// in the slots of the pass's sphere arrays and `radius`, their first spheres in the block
-    /// and their second below `lo + out.force.len()` if in the block (checked once per pass by
-    /// [`PairPass::check_bounds`]): the loads and sums are unchecked (the checks cost about 5 %
-    /// of the pair pass).
+    /// (`lo..lo + out.force.len()`) and their second ones after their first (`lo <= j`). The
+    /// bounds are checked once per pass by [`PairPass::check_bounds`], the order of the pairs
+    /// (sorted by first sphere, first below second) once per list by [`Layout::update`]. The
+    /// loads and sums are unchecked (the checks cost about 5 % of the pair pass).
     #[inline(always)]
     unsafe fn flush<T: Lanes>(
         &self,
@@ -596,7 +604,7 @@ impl<'a> PairPass<'a> {
 ///
 /// # Safety
 /// Every sphere index of `pairs` must be in `base..base + position.len()` and below
-/// `radius.len()` (checked once per pass by [`PairPass::check_reads`]): the loop reads them
+/// `radius.len()` (checked once per pass by [`PairPass::check_bounds`]): the loop reads them
 /// unchecked.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
@@ -636,7 +644,7 @@ unsafe fn scan<T: Lanes>(
     }
     for (k, pair) in pairs.iter().enumerate().skip(whole) {
         let (i, j) = (pair.i as usize, pair.j as usize);
-        debug_assert!(i >= base && j - base < position.len() && j < radius.len());
+        debug_assert!(i >= base && j >= base && j - base < position.len() && j < radius.len());
         // SAFETY: see the function's contract.
         let (xi, xj, ri, rj) = unsafe {
             (
@@ -1260,12 +1268,13 @@ mod tests {
             // one slot short of what the pairs read: refused
             let short = std::panic::catch_unwind(|| {
                 let mut copy = Outputs::new(&layout, &nl.shear, n);
-                let r = &x[..x.len() - 1];
-                pass.with_spheres(first, r, v, s).run_blocks(
-                    blocks.clone(),
-                    copy.of(&layout, blocks.clone(), first..end),
-                    end,
-                );
+                let cut = x.len() - 1;
+                pass.with_spheres(first, &x[..cut], &v[..cut], &s[..cut])
+                    .run_blocks(
+                        blocks.clone(),
+                        copy.of(&layout, blocks.clone(), first..end),
+                        end,
+                    );
             });
             assert!(short.is_err(), "block {} ran without its last slot", w[0]);
             pass.with_spheres(first, x, v, s).run_blocks(
