@@ -926,12 +926,7 @@ impl<'s> GatherArrays<'s> {
             cross,
             sum_force,
             sum_torque,
-            position: self.position,
-            force: self.force,
-            torque: self.torque,
-            velocity: self.velocity,
-            spin: self.spin,
-            wall_shear: self.wall_shear,
+            spheres: self,
         }
     }
 
@@ -1486,12 +1481,8 @@ struct GatherPart<'s> {
     cross: pairs::CrossLists<'s>,
     sum_force: &'s mut [[f64; 3]],
     sum_torque: &'s mut [[f64; 3]],
-    position: &'s mut [[f64; 3]],
-    force: &'s mut [[f64; 3]],
-    torque: &'s mut [[f64; 3]],
-    velocity: &'s mut [[f64; 3]],
-    spin: &'s mut [[f64; 3]],
-    wall_shear: &'s mut [[f64; 3]],
+    /// Their particle arrays.
+    spheres: GatherArrays<'s>,
 }
 
 impl Gather<'_> {
@@ -1502,11 +1493,11 @@ impl Gather<'_> {
         self.add_cross(&mut part);
         if self.planes.len() > 64 {
             self.walls_scalar(&mut part);
-            let p = part;
+            let (p, s) = (part.spheres, part.first);
             return self.kick_all(
-                p.first,
-                p.sum_force,
-                p.sum_torque,
+                s,
+                part.sum_force,
+                part.sum_torque,
                 p.force,
                 p.torque,
                 p.position,
@@ -1538,15 +1529,17 @@ impl Gather<'_> {
         let GatherPart {
             first,
             sum_force,
-            part_first: _,
-            cross: _,
             sum_torque,
-            position,
-            force,
-            torque,
-            velocity,
-            spin,
-            wall_shear,
+            spheres:
+                GatherArrays {
+                    position,
+                    velocity,
+                    spin,
+                    force,
+                    torque,
+                    wall_shear,
+                },
+            ..
         } = part;
         let n_walls = self.n_walls;
         let n = force.len();
@@ -1735,12 +1728,13 @@ impl Gather<'_> {
     /// hold): every sphere is tested against every wall.
     fn walls_scalar(&self, part: &mut GatherPart<'_>) {
         let n_walls = self.n_walls;
-        for k in 0..part.force.len() {
+        let p = &mut part.spheres;
+        for k in 0..p.force.len() {
             let slot = part.first + k;
             let (f, t) = (&mut part.sum_force[k], &mut part.sum_torque[k]);
-            let (pos, r) = (part.position[k], self.radius[slot]);
-            let shears = &mut part.wall_shear[k * n_walls..k * n_walls + self.planes.len()];
-            let (v, w) = (part.velocity[k], part.spin[k]);
+            let (pos, r) = (p.position[k], self.radius[slot]);
+            let shears = &mut p.wall_shear[k * n_walls..k * n_walls + self.planes.len()];
+            let (v, w) = (p.velocity[k], p.spin[k]);
             for (plane, shear) in self.planes.iter().zip(shears.iter_mut()) {
                 self.wall(plane, shear, pos, r, v, w, f, t);
             }

@@ -1146,6 +1146,39 @@ mod tests {
         }
     }
 
+    /// [`jittered_lattice`] with its layout, Mindlin contact constants and masses of 20 g.
+    fn lattice_setup() -> (Particles, NeighborList, Layout, PairParams, Vec<f64>) {
+        let (particles, nl, _) = jittered_lattice();
+        let n = particles.len();
+        let mut layout = Layout::default();
+        layout.update(&nl.pairs, n, nl.rebuilds);
+        (particles, nl, layout, params(true), vec![0.02; n])
+    }
+
+    /// A pass over the spheres and pairs of [`jittered_lattice`] with `layout`, contact
+    /// constants `p` and masses `mass` (kg), all slots given.
+    fn lattice_pass<'a>(
+        particles: &'a Particles,
+        nl: &'a NeighborList,
+        layout: &'a Layout,
+        p: &'a PairParams,
+        mass: &'a [f64],
+    ) -> PairPass<'a> {
+        PairPass {
+            base: 0,
+            position: &particles.position,
+            velocity: &particles.velocity,
+            spin: &particles.spin,
+            radius: &particles.radius,
+            mass,
+            gravity: [0.0, -9.81, 0.0],
+            pairs: &nl.pairs,
+            layout,
+            params: p,
+            dt: 2e-6,
+        }
+    }
+
     /// The outputs of a pair pass over `cuts`.
     struct Outputs {
         shear: Vec<[f64; 3]>,
@@ -1193,24 +1226,9 @@ mod tests {
         if !simd_available() {
             return;
         }
-        let (particles, nl, _) = jittered_lattice();
+        let (particles, nl, layout, p, mass) = lattice_setup();
         let n = particles.len();
-        let mut layout = Layout::default();
-        layout.update(&nl.pairs, n, nl.rebuilds);
-        let (p, mass) = (params(true), vec![0.02; n]);
-        let pass = PairPass {
-            base: 0,
-            position: &particles.position,
-            velocity: &particles.velocity,
-            spin: &particles.spin,
-            radius: &particles.radius,
-            mass: &mass,
-            gravity: [0.0, -9.81, 0.0],
-            pairs: &nl.pairs,
-            layout: &layout,
-            params: &p,
-            dt: 2e-6,
-        };
+        let pass = lattice_pass(&particles, &nl, &layout, &p, &mass);
         let run = |simd: bool| {
             let mut out = Outputs::new(&layout, &nl.shear, n);
             let blocks = 0..layout.blocks();
@@ -1229,24 +1247,9 @@ mod tests {
 
     #[test]
     fn parts_given_only_the_slots_they_read_compute_what_the_whole_pass_does() {
-        let (particles, nl, _) = jittered_lattice();
+        let (particles, nl, layout, p, mass) = lattice_setup();
         let n = particles.len();
-        let mut layout = Layout::default();
-        layout.update(&nl.pairs, n, nl.rebuilds);
-        let (p, mass) = (params(true), vec![0.02; n]);
-        let pass = PairPass {
-            base: 0,
-            position: &particles.position,
-            velocity: &particles.velocity,
-            spin: &particles.spin,
-            radius: &particles.radius,
-            mass: &mass,
-            gravity: [0.0, -9.81, 0.0],
-            pairs: &nl.pairs,
-            layout: &layout,
-            params: &p,
-            dt: 2e-6,
-        };
+        let pass = lattice_pass(&particles, &nl, &layout, &p, &mass);
         // one part per block: each reads slots of the next block
         let cuts: Vec<usize> = (0..=layout.blocks()).collect();
         let mut whole = Outputs::new(&layout, &nl.shear, n);
