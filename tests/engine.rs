@@ -384,24 +384,14 @@ fn box_run(threads: usize, steps: u64) -> (Particles, u64) {
     })
 }
 
+/// 1500 spheres in six blocks, 3000 steps: the same result twice on one thread and on two,
+/// three and four, where the pairs of a part reach into the slots of the next, which are
+/// handed over (see the engine's fused pass).
 #[test]
-fn same_result_on_one_and_two_threads_and_twice() {
+fn same_result_on_one_to_four_threads_and_twice() {
     let (one, _) = box_run(1, 3000);
     assert_eq!(one, box_run(1, 3000).0, "two runs on one thread differ");
-    let (two, handed_over) = box_run(2, 3000);
-    assert_eq!(one, two, "one and two threads differ");
-    assert!(
-        handed_over > 0,
-        "no slot handed over between the two threads"
-    );
-}
-
-/// Six blocks in three or four parts, 3000 steps: the pairs of a part reach into the slots of
-/// the next, which are handed over (see the engine's fused pass).
-#[test]
-fn same_result_on_three_and_four_threads() {
-    let (one, _) = box_run(1, 3000);
-    for threads in [3, 4] {
+    for threads in [2, 3, 4] {
         let (many, handed_over) = box_run(threads, 3000);
         assert_eq!(one, many, "one and {threads} threads differ");
         assert!(handed_over > 0, "no slot handed over on {threads} threads");

@@ -1009,16 +1009,13 @@ fn fused_pass(
         torque: sum_torque,
         masks,
     } = sums;
-    let pair_cuts: Vec<usize> = block_cuts
-        .iter()
-        .map(|&b| layout.pair_range(0..b).end)
-        .collect();
-    let mask_cuts: Vec<usize> = block_cuts
-        .iter()
-        .map(|&b| layout.mask_range(0..b).end)
-        .collect();
-    let mut own = split_at_cuts(shear, &pair_cuts, 1)
-        .zip(split_at_cuts(masks, &mask_cuts, 1))
+    let parts_of = |range: fn(&pairs::Layout, std::ops::Range<usize>) -> std::ops::Range<usize>| {
+        block_cuts
+            .windows(2)
+            .map(move |w| range(layout, w[0]..w[1]).len())
+    };
+    let mut own = split_by_lengths(shear, parts_of(pairs::Layout::pair_range))
+        .zip(split_by_lengths(masks, parts_of(pairs::Layout::mask_range)))
         .zip(split_at_cuts(sum_force, slot_cuts, 1))
         .zip(split_at_cuts(sum_torque, slot_cuts, 1))
         .zip(split_at_cuts(gather.force, slot_cuts, 1))
@@ -1157,12 +1154,21 @@ fn fused_pass(
 /// or beyond, scaled by `per_slot` items per slot), one piece per part, without allocating
 /// (it runs before every pass on more than one thread).
 fn split_at_cuts<'a, T>(
-    mut v: &'a mut [T],
+    v: &'a mut [T],
     cuts: &'a [usize],
     per_slot: usize,
 ) -> impl Iterator<Item = &'a mut [T]> + 'a {
-    cuts.windows(2).map(move |w| {
-        let len = ((w[1] - w[0]) * per_slot).min(v.len());
+    split_by_lengths(v, cuts.windows(2).map(move |w| (w[1] - w[0]) * per_slot))
+}
+
+/// Splits `v` into consecutive pieces of `lengths` (the last ones cut short at the end of
+/// `v`), without allocating.
+fn split_by_lengths<'a, T>(
+    mut v: &'a mut [T],
+    lengths: impl Iterator<Item = usize> + 'a,
+) -> impl Iterator<Item = &'a mut [T]> + 'a {
+    lengths.map(move |len| {
+        let len = len.min(v.len());
         let (part, rest) = std::mem::take(&mut v).split_at_mut(len);
         v = rest;
         part
@@ -1610,8 +1616,8 @@ impl Gather<'_> {
                 first + a,
                 &sum_force[a..b],
                 &sum_torque[a..b],
-                &mut force[a..b],
-                &mut torque[a..b],
+                &force[a..b],
+                &torque[a..b],
                 &mut position[a..b],
                 &mut velocity[a..b],
                 &mut spin[a..b],
@@ -1632,14 +1638,14 @@ impl Gather<'_> {
         first: usize,
         sum_force: &[[f64; 3]],
         sum_torque: &[[f64; 3]],
-        force: &mut [[f64; 3]],
-        torque: &mut [[f64; 3]],
+        force: &[[f64; 3]],
+        torque: &[[f64; 3]],
         position: &mut [[f64; 3]],
         velocity: &mut [[f64; 3]],
         spin: &mut [[f64; 3]],
     ) -> bool {
         let n = sum_force.len();
-        let (sum_torque, force, torque) = (&sum_torque[..n], &mut force[..n], &mut torque[..n]);
+        let (sum_torque, force, torque) = (&sum_torque[..n], &force[..n], &torque[..n]);
         let (position, velocity, spin) = (&mut position[..n], &mut velocity[..n], &mut spin[..n]);
         let inv_mass = &self.inv_mass[first..first + n];
         let inv_inertia = &self.inv_inertia[first..first + n];

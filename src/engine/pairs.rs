@@ -77,8 +77,6 @@ pub struct Cross {
 pub struct Layout {
     /// The pair-list rebuild count and sizes this layout was made for.
     made_for: Option<(u64, usize, usize)>,
-    /// One more than the largest sphere slot in the pair list (0 for none).
-    slots_below: usize,
     /// Block b's pairs are `pairs[pair_start[b]..pair_start[b + 1]]`.
     pair_start: Vec<u32>,
     /// Block b's touch masks (one per stretch of [`SCAN`] candidates) are
@@ -129,7 +127,6 @@ impl Clone for Layout {
     fn clone(&self) -> Self {
         Layout {
             made_for: self.made_for,
-            slots_below: self.slots_below,
             pair_start: self.pair_start.clone(),
             mask_start: self.mask_start.clone(),
             reach: self.reach.clone(),
@@ -161,6 +158,12 @@ impl Layout {
     /// the slots below this one, and writes cross-list entries only for spheres below it.
     pub fn reach_before(&self, b: usize) -> usize {
         self.reach.get(b).copied().unwrap_or(0) as usize
+    }
+
+    /// One more than the largest sphere slot in the pair list (0 for none; the second sphere
+    /// of a pair is its larger slot).
+    fn slots_below(&self) -> usize {
+        self.reach_before(self.blocks())
     }
 
     /// The range of pair indices of blocks `blocks`.
@@ -244,11 +247,6 @@ impl Layout {
             reach = own.iter().fold(reach, |r, p| r.max(p.j + 1));
         }
         self.reach.push(reach);
-        self.slots_below = pairs
-            .iter()
-            .map(|p| p.i.max(p.j) as usize + 1)
-            .max()
-            .unwrap_or(0);
         self.cost = (0..blocks)
             .map(|b| AtomicU32::new(self.pair_start[b + 1] - self.pair_start[b]))
             .collect();
@@ -395,7 +393,8 @@ impl<'a> PairPass<'a> {
     /// the blocks' pairs and spheres.
     fn check_bounds(&self, blocks: Range<usize>, out: &PairSums<'_>) {
         let first = blocks.start * BLOCK;
-        let own = (blocks.end * BLOCK).min(self.layout.slots_below);
+        let slots_below = self.layout.slots_below();
+        let own = (blocks.end * BLOCK).min(slots_below);
         let reads = self.layout.reach_before(blocks.end).max(own);
         let given = self.base..self.base + self.position.len();
         assert!(
@@ -403,7 +402,7 @@ impl<'a> PairPass<'a> {
                 && reads <= given.end
                 && self.velocity.len() == given.len()
                 && self.spin.len() == given.len()
-                && self.layout.slots_below <= self.radius.len(),
+                && slots_below <= self.radius.len(),
             "pairs of blocks {blocks:?} read sphere slots {first}..{reads}, given {given:?}"
         );
         let spheres = own.saturating_sub(first);
@@ -1004,8 +1003,8 @@ mod tests {
 
     /// 2.75 blocks of spheres in a loose cubic lattice with jitter (three blocks, many cross
     /// pairs), moving and spinning at random, with their candidate pairs holding random
-    /// springs; and the generator for more.
-    fn jittered_lattice() -> (Particles, NeighborList, Rng) {
+    /// springs.
+    fn jittered_lattice() -> (Particles, NeighborList) {
         let mut rng = Rng::new(3);
         let mut particles = Particles::default();
         let spacing = 0.0158;
@@ -1028,12 +1027,12 @@ mod tests {
         for s in nl.shear.iter_mut() {
             *s = [0, 1, 2].map(|_| 0.01 * (2.0 * rng.uniform() - 1.0));
         }
-        (particles, nl, rng)
+        (particles, nl)
     }
 
     #[test]
     fn block_sums_equal_a_plain_pair_loop_across_blocks() {
-        let (particles, nl, _) = jittered_lattice();
+        let (particles, nl) = jittered_lattice();
         let n = particles.len();
         let mut layout = Layout::default();
         layout.update(&nl.pairs, n, nl.rebuilds);
@@ -1051,19 +1050,7 @@ mod tests {
         let p = params(true);
         let mass: Vec<f64> = (0..n).map(|k| particles.mass(k)).collect();
         let gravity = [0.0, -9.81, 0.0];
-        let pass = PairPass {
-            base: 0,
-            position: &particles.position,
-            velocity: &particles.velocity,
-            spin: &particles.spin,
-            radius: &particles.radius,
-            mass: &mass,
-            gravity,
-            pairs: &nl.pairs,
-            layout: &layout,
-            params: &p,
-            dt: 2e-6,
-        };
+        let pass = pass_over(&particles, &nl, &layout, &p, &mass, gravity);
         // reference: every pair in order, straight into per-sphere totals
         let mut want_f: Vec<[f64; 3]> = mass.iter().map(|&m| gravity_force(gravity, m)).collect();
         let mut want_t = vec![[0.0; 3]; n];
@@ -1095,23 +1082,17 @@ mod tests {
         let mut two = Vec::new();
         layout.cuts(2, &mut two);
         for cuts in [vec![0, layout.blocks()], two] {
-            let mut shear = nl.shear.clone();
-            let mut cross = vec![Cross::default(); layout.cross_count()];
-            let mut cross_len = vec![[0; 2]; layout.blocks()];
-            let mut force = vec![[0.0; 3]; n];
-            let mut torque = vec![[0.0; 3]; n];
-            let mut masks = Vec::new();
-            touch_masks(&layout, &shear, &mut masks);
-            assert_eq!(masks.len(), layout.mask_count());
-            let out = PairSums {
-                shear: &mut shear,
-                cross: &mut cross,
-                cross_len: &mut cross_len,
-                force: &mut force,
-                torque: &mut torque,
-                masks: &mut masks,
-            };
-            pass.run(out, &cuts);
+            let mut out = Outputs::new(&layout, &nl.shear, n);
+            assert_eq!(out.masks.len(), layout.mask_count());
+            pass.run(out.of(&layout, 0..layout.blocks(), 0..n), &cuts);
+            let Outputs {
+                shear,
+                cross,
+                cross_len,
+                mut force,
+                mut torque,
+                ..
+            } = out;
             let touching_cross: u32 = cross_len.iter().flatten().sum();
             assert!(touching_cross > 100, "{cross_len:?} touching cross pairs");
             // in the parts of the pass, as the threads would add them
@@ -1148,21 +1129,22 @@ mod tests {
 
     /// [`jittered_lattice`] with its layout, Mindlin contact constants and masses of 20 g.
     fn lattice_setup() -> (Particles, NeighborList, Layout, PairParams, Vec<f64>) {
-        let (particles, nl, _) = jittered_lattice();
+        let (particles, nl) = jittered_lattice();
         let n = particles.len();
         let mut layout = Layout::default();
         layout.update(&nl.pairs, n, nl.rebuilds);
         (particles, nl, layout, params(true), vec![0.02; n])
     }
 
-    /// A pass over the spheres and pairs of [`jittered_lattice`] with `layout`, contact
-    /// constants `p` and masses `mass` (kg), all slots given.
-    fn lattice_pass<'a>(
+    /// A pass over the spheres `particles` and the pairs of `nl` with `layout`, contact
+    /// constants `p`, masses `mass` (kg) and `gravity` (m/s^2), all slots given, dt = 2 us.
+    fn pass_over<'a>(
         particles: &'a Particles,
         nl: &'a NeighborList,
         layout: &'a Layout,
         p: &'a PairParams,
         mass: &'a [f64],
+        gravity: [f64; 3],
     ) -> PairPass<'a> {
         PairPass {
             base: 0,
@@ -1171,7 +1153,7 @@ mod tests {
             spin: &particles.spin,
             radius: &particles.radius,
             mass,
-            gravity: [0.0, -9.81, 0.0],
+            gravity,
             pairs: &nl.pairs,
             layout,
             params: p,
@@ -1228,7 +1210,7 @@ mod tests {
         }
         let (particles, nl, layout, p, mass) = lattice_setup();
         let n = particles.len();
-        let pass = lattice_pass(&particles, &nl, &layout, &p, &mass);
+        let pass = pass_over(&particles, &nl, &layout, &p, &mass, [0.0, -9.81, 0.0]);
         let run = |simd: bool| {
             let mut out = Outputs::new(&layout, &nl.shear, n);
             let blocks = 0..layout.blocks();
@@ -1249,7 +1231,7 @@ mod tests {
     fn parts_given_only_the_slots_they_read_compute_what_the_whole_pass_does() {
         let (particles, nl, layout, p, mass) = lattice_setup();
         let n = particles.len();
-        let pass = lattice_pass(&particles, &nl, &layout, &p, &mass);
+        let pass = pass_over(&particles, &nl, &layout, &p, &mass, [0.0, -9.81, 0.0]);
         // one part per block: each reads slots of the next block
         let cuts: Vec<usize> = (0..=layout.blocks()).collect();
         let mut whole = Outputs::new(&layout, &nl.shear, n);
@@ -1326,19 +1308,7 @@ mod tests {
             let mut cross = vec![Cross::default(); layout.cross_count()];
             let mut cross_len = vec![[0; 2]; layout.blocks()];
             let (mut force, mut torque) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
-            let run = PairPass {
-                base: 0,
-                position: &particles.position,
-                velocity: &particles.velocity,
-                spin: &particles.spin,
-                radius: &particles.radius,
-                mass: &mass,
-                gravity: [0.0; 3],
-                pairs: &nl.pairs,
-                layout: &layout,
-                params: &p,
-                dt: 2e-6,
-            };
+            let run = pass_over(particles, &nl, &layout, &p, &mass, [0.0; 3]);
             let out = PairSums {
                 shear,
                 cross: &mut cross,

@@ -191,16 +191,6 @@ impl<'a, T> Shared<'a, T> {
         }
     }
 
-    /// Length of the shared slice.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// True if the shared slice is empty.
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
     /// The elements `range` to read. Panics if `range` is out of bounds.
     ///
     /// # Safety
