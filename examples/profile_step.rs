@@ -38,7 +38,15 @@ fn main() {
     let start = Instant::now();
     sim.run_steps(steps).expect("run");
     let wall = start.elapsed().as_secs_f64();
-    println!("{}", sim.timings.since(&before));
+    let times = sim.timings.since(&before);
+    println!("{times}");
+    if times.handed_over > 0 {
+        println!(
+            "slots per step: {:.0} gathered after a hand-over, {:.0} by another thread",
+            times.handed_over as f64 / steps as f64,
+            times.stolen as f64 / steps as f64
+        );
+    }
     println!(
         "{steps} steps of {} spheres in {wall:.2} s: {:.3e} particle-steps/s; at the end {} candidate pairs, {} touching, {} rebuilds",
         sim.len(),

@@ -363,7 +363,7 @@ fn five_hundred_spheres_settle_in_a_box() {
 
 /// The particles after `steps` steps of 1500 spheres falling in a box, on `threads` threads,
 /// and the slots gathered after a hand-over between threads (see `PassTimes::handed_over`).
-fn box_run(threads: usize, steps: u64) -> (Particles, u64) {
+fn box_run(threads: usize, steps: u64) -> (Particles, flumecal::engine::PassTimes) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -380,22 +380,33 @@ fn box_run(threads: usize, steps: u64) -> (Particles, u64) {
         )
         .unwrap();
         s.run_steps(steps).unwrap();
-        (s.particles, s.timings.handed_over)
+        (s.particles, s.timings)
     })
 }
 
 /// 1500 spheres in six blocks, 3000 steps: the same result twice on one thread and on two,
 /// three and four, where the pairs of a part reach into the slots of the next, which are
-/// handed over (see the engine's fused pass).
+/// handed over, and where threads gather spheres of others that are behind (see the
+/// engine's fused pass; on two cores, three and four threads are behind often).
 #[test]
 fn same_result_on_one_to_four_threads_and_twice() {
     let (one, _) = box_run(1, 3000);
     assert_eq!(one, box_run(1, 3000).0, "two runs on one thread differ");
+    let mut stolen = 0;
     for threads in [2, 3, 4] {
-        let (many, handed_over) = box_run(threads, 3000);
+        let (many, times) = box_run(threads, 3000);
         assert_eq!(one, many, "one and {threads} threads differ");
-        assert!(handed_over > 0, "no slot handed over on {threads} threads");
+        assert!(
+            times.handed_over > 0,
+            "no slot handed over on {threads} threads"
+        );
+        eprintln!(
+            "{threads} threads: {} slots gathered by another thread",
+            times.stolen
+        );
+        stolen += times.stolen;
     }
+    assert!(stolen > 0, "no thread gathered spheres of another");
 }
 
 /// More than 64 walls (beyond the per-sphere wall masks) take the scalar wall path; far walls

@@ -90,6 +90,9 @@ pub struct PassTimes {
     /// Sphere slots that a thread gathered only after waiting for the earlier threads' pairs,
     /// which reach into them (summed over passes; see `fused_pass`).
     pub handed_over: u64,
+    /// Sphere slots that a thread gathered for another that had not got to them yet (summed
+    /// over passes; see `fused_pass`).
+    pub stolen: u64,
 }
 
 impl PassTimes {
@@ -101,6 +104,7 @@ impl PassTimes {
             pairs: self.pairs - earlier.pairs,
             gather: self.gather - earlier.gather,
             handed_over: self.handed_over - earlier.handed_over,
+            stolen: self.stolen - earlier.stolen,
         }
     }
 }
@@ -603,10 +607,11 @@ impl Simulation {
         };
         let clock = std::time::Instant::now();
         let due = if parallel && team::size() == Some(threads) {
-            let (due, pairs_seconds, handed_over) =
+            let (due, pairs_seconds, handed_over, stolen) =
                 fused_pass(&pass, &ctx, sums, gather, block_cuts, &self.slot_cuts);
             self.timings.pairs += pairs_seconds;
             self.timings.handed_over += handed_over;
+            self.timings.stolen += stolen;
             self.timings.gather += clock.elapsed().as_secs_f64() - pairs_seconds;
             due
         } else {
@@ -620,7 +625,8 @@ impl Simulation {
                 len: &self.cross_len,
             };
             let due = if !parallel {
-                ctx.chunk(gather.part(0, 0, cross, &mut self.sum_force, &mut self.sum_torque))
+                let part = gather.part(0, 0, cross, &mut self.sum_force, &mut self.sum_torque);
+                ctx.chunk(part, &mut WallScratch::default())
             } else {
                 let cuts = &self.slot_cuts;
                 let mut sum_force = split_at_cuts(&mut self.sum_force, cuts, 1);
@@ -635,7 +641,7 @@ impl Simulation {
                     .collect();
                 let due = std::sync::atomic::AtomicBool::new(false);
                 broadcast_parts(parts, |part| {
-                    if ctx.chunk(part) {
+                    if ctx.chunk(part, &mut WallScratch::default()) {
                         due.store(true, std::sync::atomic::Ordering::Relaxed);
                     }
                 });
@@ -955,25 +961,27 @@ impl<'s> GatherArrays<'s> {
     }
 }
 
-/// What one member of [`fused_pass`] owns alone: the springs and touch masks of its pairs,
-/// and its spheres' pair sums, old forces and torques, and wall springs.
+/// What one member of [`fused_pass`] owns alone: the springs and touch masks of its pairs.
 struct FusedPart<'s> {
     member: usize,
     shear: &'s mut [[f64; 3]],
     masks: &'s mut [u16],
-    sum_force: &'s mut [[f64; 3]],
-    sum_torque: &'s mut [[f64; 3]],
-    force: &'s mut [[f64; 3]],
-    torque: &'s mut [[f64; 3]],
-    wall_shear: &'s mut [[f64; 3]],
 }
+
+/// Slots per chunk that a member of [`fused_pass`] claims of its own gather, and per chunk
+/// that it takes of another's (measured on 2 threads, 19 degrees, 1000-step segments of each
+/// setting interleaved in one run: owner 64 / thief 64 2-3 % slower than 128 / 32; 128 / 32,
+/// 128 / 16 and 192 / 32 within noise of each other).
+const OWN_CHUNK: usize = 128;
+const STOLEN_CHUNK: usize = 32;
 
 /// The pair pass and the gather pass of a step as one pass of the current team, part t of
 /// `block_cuts` (slots `slot_cuts[t]..slot_cuts[t + 1]`) on member t; returns whether the
-/// drift made a rebuild due, the seconds member 0 spent on its pairs, and the number of slots
-/// gathered after a wait (see below). Requires a team of `block_cuts.len() - 1` members. The
-/// results are those of the two passes run one after
-/// the other, bit for bit: every sphere's sums are added in the same order.
+/// drift made a rebuild due, the seconds member 0 spent on its pairs, the number of slots
+/// gathered after a wait and the number gathered by another member (see below). Requires a
+/// team of `block_cuts.len() - 1` members. The results are those of the two passes run one
+/// after the other, bit for bit: every sphere's sums are added in the same order, and which
+/// thread gathers a sphere does not change what it computes.
 ///
 /// A member goes from its pairs straight on to its spheres instead of waiting for all pairs
 /// to be done, so that a member with more pair work and one with more gather work even out
@@ -981,8 +989,16 @@ struct FusedPart<'s> {
 /// read the centres, velocities and spins of member t's first slots, below
 /// [`pairs::Layout::reach_before`] of its first block, and add cross-list entries to them.
 /// Member t therefore gathers its other spheres first, then waits for the earlier members'
-/// pairs (a [`team::Handover`]) and gathers those first slots. The sphere arrays and cross
-/// lists are lent out piece by piece through [`team::Shared`] in that order.
+/// pairs (a [`team::Handover`]) and gathers those first slots.
+///
+/// The other spheres' sums are completed first, all at once; then the member gathers them
+/// chunk by chunk from the front ([`team::Claims`]), while a member that has finished its own
+/// work takes chunks from the back. How fast each part goes varies from step to step (on a
+/// shared machine by tens of microseconds), and the cuts between parts can only fall at
+/// block boundaries: a member taking the other's last chunks evens that out.
+///
+/// The sphere arrays, sums and cross lists are lent out piece by piece through
+/// [`team::Shared`] in that order.
 fn fused_pass(
     pass: &pairs::PairPass<'_>,
     ctx: &Gather<'_>,
@@ -990,7 +1006,7 @@ fn fused_pass(
     gather: GatherArrays<'_>,
     block_cuts: &[usize],
     slot_cuts: &[usize],
-) -> (bool, f64, u64) {
+) -> (bool, f64, u64, u64) {
     use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
     let layout = pass.layout;
     let parts = block_cuts.len() - 1;
@@ -1016,40 +1032,67 @@ fn fused_pass(
     };
     let mut own = split_by_lengths(shear, parts_of(pairs::Layout::pair_range))
         .zip(split_by_lengths(masks, parts_of(pairs::Layout::mask_range)))
-        .zip(split_at_cuts(sum_force, slot_cuts, 1))
-        .zip(split_at_cuts(sum_torque, slot_cuts, 1))
-        .zip(split_at_cuts(gather.force, slot_cuts, 1))
-        .zip(split_at_cuts(gather.torque, slot_cuts, 1))
-        .zip(split_at_cuts(gather.wall_shear, slot_cuts, n_walls))
         .enumerate()
-        .map(
-            |(
-                member,
-                ((((((shear, masks), sum_force), sum_torque), force), torque), wall_shear),
-            )| {
-                FusedPart {
-                    member,
-                    shear,
-                    masks,
-                    sum_force,
-                    sum_torque,
-                    force,
-                    torque,
-                    wall_shear,
-                }
-            },
-        )
+        .map(|(member, (shear, masks))| FusedPart {
+            member,
+            shear,
+            masks,
+        })
         .collect::<Vec<_>>();
     own.truncate(parts);
+    // slots from `mid` on: no earlier member's pairs read them or add entries to them
+    let mid = |t: usize| {
+        layout
+            .reach_before(block_cuts[t])
+            .clamp(slot_cuts[t], slot_cuts[t + 1])
+    };
+    let claims: Vec<team::Claims> = (0..parts)
+        .map(|t| team::Claims::new(mid(t)..slot_cuts[t + 1]))
+        .collect();
     let cross = team::Shared::new(cross);
     let cross_len = team::Shared::new(cross_len);
+    let sum_force = team::Shared::new(sum_force);
+    let sum_torque = team::Shared::new(sum_torque);
     let position = team::Shared::new(gather.position);
     let velocity = team::Shared::new(gather.velocity);
     let spin = team::Shared::new(gather.spin);
+    let old_force = team::Shared::new(gather.force);
+    let old_torque = team::Shared::new(gather.torque);
+    let wall_shear = team::Shared::new(gather.wall_shear);
     let pairs_done = team::Handover::new(parts);
+    let summed = team::Handover::new(parts);
     let due = AtomicBool::new(false);
     let pairs_seconds = AtomicU64::new(0);
     let handed_over = AtomicU64::new(0);
+    let stolen = AtomicU64::new(0);
+    // The gather of slots `slots` of part `t`, whose sums have been completed. Only called
+    // (below) for slots whose sums are complete and which no other thread reads or writes
+    // while it runs: a claim from `claims`, after the `summed` flag of the slots' member.
+    // SAFETY: those calls are what makes the pieces below exclusive.
+    let gather_summed = |slots: std::ops::Range<usize>, t: usize, scratch: &mut WallScratch| unsafe {
+        let no_lists = pairs::CrossLists {
+            from: 0,
+            entries: &[],
+            len: &[],
+        };
+        let walls = slots.start * n_walls..slots.end * n_walls;
+        let part = GatherArrays {
+            position: position.piece_mut(slots.clone()),
+            velocity: velocity.piece_mut(slots.clone()),
+            spin: spin.piece_mut(slots.clone()),
+            force: old_force.piece_mut(slots.clone()),
+            torque: old_torque.piece_mut(slots.clone()),
+            wall_shear: wall_shear.piece_mut(walls),
+        }
+        .part(
+            slots.start,
+            slot_cuts[t],
+            no_lists,
+            sum_force.piece_mut(slots.clone()),
+            sum_torque.piece_mut(slots),
+        );
+        ctx.chunk(part, scratch)
+    };
     broadcast_parts(own, |o| {
         let t = o.member;
         let (b0, b1) = (block_cuts[t], block_cuts[t + 1]);
@@ -1069,21 +1112,18 @@ fn fused_pass(
                     spin.piece(reads),
                 )
             };
-            // SAFETY: only this member writes its blocks' cross lists; later members read
-            // them after this member's flag, and this member's gather after this.
-            let (lists, lens) = unsafe {
-                (
-                    cross.piece_mut(layout.cross_range(b0..b1)),
-                    cross_len.piece_mut(b0..b1),
-                )
-            };
-            let out = pairs::PairSums {
-                shear: o.shear,
-                cross: lists,
-                cross_len: lens,
-                force: &mut *o.sum_force,
-                torque: &mut *o.sum_torque,
-                masks: o.masks,
+            // SAFETY: only this member writes its blocks' cross lists and its slots' sums;
+            // later members read the lists after this member's flag, and the sums are read
+            // after this member's `summed` flag or by this member.
+            let out = unsafe {
+                pairs::PairSums {
+                    shear: o.shear,
+                    cross: cross.piece_mut(layout.cross_range(b0..b1)),
+                    cross_len: cross_len.piece_mut(b0..b1),
+                    force: sum_force.piece_mut(first..end),
+                    torque: sum_torque.piece_mut(first..end),
+                    masks: o.masks,
+                }
             };
             pass.with_spheres(first, x, v, w)
                 .run_blocks(b0..b1, out, end);
@@ -1091,34 +1131,36 @@ fn fused_pass(
         if t == 0 {
             pairs_seconds.store(clock.elapsed().as_secs_f64().to_bits(), Ordering::Relaxed);
         }
-        // slots from `mid` on: no earlier member's pairs read them or add entries to them
-        let mid = layout.reach_before(b0).clamp(first, end);
-        let k = mid - first;
-        handed_over.fetch_add(k as u64, Ordering::Relaxed);
-        let (sum_force_b, sum_force_a) = o.sum_force.split_at_mut(k);
-        let (sum_torque_b, sum_torque_a) = o.sum_torque.split_at_mut(k);
-        let (force_b, force_a) = o.force.split_at_mut(k);
-        let (torque_b, torque_a) = o.torque.split_at_mut(k);
-        let (wall_shear_b, wall_shear_a) = o.wall_shear.split_at_mut(k * n_walls);
-        // SAFETY: this member's cross lists are no longer written (its pairs are done), and
-        // slots `mid..end` are read or written by no other member (see `reads` above).
-        let later = unsafe {
-            let lists = pairs::CrossLists {
-                from: b0,
-                entries: cross.piece(layout.cross_range(b0..b1)),
-                len: cross_len.piece(b0..b1),
-            };
-            GatherArrays {
-                position: position.piece_mut(mid..end),
-                velocity: velocity.piece_mut(mid..end),
-                spin: spin.piece_mut(mid..end),
-                force: force_a,
-                torque: torque_a,
-                wall_shear: wall_shear_a,
+        let mid = mid(t);
+        handed_over.fetch_add((mid - first) as u64, Ordering::Relaxed);
+        {
+            let _summed = summed.raise_on_drop(t);
+            // SAFETY: this member's cross lists are no longer written (its pairs are done),
+            // and the sums of slots `mid..end` are read or written by no other member until
+            // this member's `summed` flag is raised.
+            unsafe {
+                let lists = pairs::CrossLists {
+                    from: b0,
+                    entries: cross.piece(layout.cross_range(b0..b1)),
+                    len: cross_len.piece(b0..b1),
+                };
+                pairs::add_cross(
+                    lists,
+                    ctx.cross_start,
+                    first,
+                    mid,
+                    sum_force.piece_mut(mid..end),
+                    sum_torque.piece_mut(mid..end),
+                );
             }
-            .part(mid, first, lists, sum_force_a, sum_torque_a)
-        };
-        let mut drift_due = ctx.chunk(later);
+        }
+        let mut drift_due = false;
+        let scratch = &mut WallScratch::default();
+        while let Some(slots) = claims[t].front(OWN_CHUNK) {
+            // summed above; the claim gives these slots to this thread alone, and no
+            // member's pairs read them any more (see `reads`)
+            drift_due |= gather_summed(slots, t, scratch);
+        }
         pairs_done.wait_before(t);
         // SAFETY: the earlier members' pairs are done: they no longer read slots
         // `first..mid` nor write their cross lists; no one else writes these slots.
@@ -1132,13 +1174,29 @@ fn fused_pass(
                 position: position.piece_mut(first..mid),
                 velocity: velocity.piece_mut(first..mid),
                 spin: spin.piece_mut(first..mid),
-                force: force_b,
-                torque: torque_b,
-                wall_shear: wall_shear_b,
+                force: old_force.piece_mut(first..mid),
+                torque: old_torque.piece_mut(first..mid),
+                wall_shear: wall_shear.piece_mut(first * n_walls..mid * n_walls),
             }
-            .part(first, first, lists, sum_force_b, sum_torque_b)
+            .part(
+                first,
+                first,
+                lists,
+                sum_force.piece_mut(first..mid),
+                sum_torque.piece_mut(first..mid),
+            )
         };
-        drift_due |= ctx.chunk(border);
+        drift_due |= ctx.chunk(border, scratch);
+        // then the other members' last chunks, once their sums are complete
+        for v in (t + 1..parts).chain(0..t) {
+            summed.wait_for(v);
+            while let Some(slots) = claims[v].back(STOLEN_CHUNK) {
+                stolen.fetch_add(slots.len() as u64, Ordering::Relaxed);
+                // member v's flag says these sums are complete; the claim gives the slots to
+                // this thread alone, and no member's pairs read them any more
+                drift_due |= gather_summed(slots, v, scratch);
+            }
+        }
         if drift_due {
             due.store(true, Ordering::Relaxed);
         }
@@ -1147,6 +1205,7 @@ fn fused_pass(
         due.into_inner(),
         f64::from_bits(pairs_seconds.into_inner()),
         handed_over.into_inner(),
+        stolen.into_inner(),
     )
 }
 
@@ -1414,6 +1473,23 @@ impl Default for WallHit {
     }
 }
 
+/// Room for one collection of wall contacts and their results, made once per gather pass or
+/// fused-pass member and reused by every chunk it gathers (zeroing 14 kB per chunk made small
+/// chunks slow).
+struct WallScratch {
+    hits: [WallHit; WALL_HITS],
+    out: [WallOut; WALL_HITS],
+}
+
+impl Default for WallScratch {
+    fn default() -> Self {
+        WallScratch {
+            hits: [WallHit::default(); WALL_HITS],
+            out: [WallOut::default(); WALL_HITS],
+        }
+    }
+}
+
 /// Counts the gather work of the blocks of a part of the slots `first..end` (spheres + 4 x
 /// wall contacts per block) and stores it in [`Gather::gather_cost`], block by block.
 struct GatherWork {
@@ -1495,7 +1571,7 @@ impl Gather<'_> {
     /// [`Gather::chunk_lanes`] with AVX lanes where the CPU has AVX2, else portable lanes;
     /// the scalar walls when there are more than 64.
     /// Returns true if the next step's drift (if done) made a rebuild due.
-    fn chunk(&self, mut part: GatherPart<'_>) -> bool {
+    fn chunk(&self, mut part: GatherPart<'_>, scratch: &mut WallScratch) -> bool {
         self.add_cross(&mut part);
         if self.planes.len() > 64 {
             self.walls_scalar(&mut part);
@@ -1514,16 +1590,16 @@ impl Gather<'_> {
         #[cfg(target_arch = "x86_64")]
         if pairs::simd_available() {
             // SAFETY: the CPU has AVX2, POPCNT and BMI1 (`simd_available`).
-            return unsafe { self.chunk_avx2(part) };
+            return unsafe { self.chunk_avx2(part, scratch) };
         }
-        self.chunk_lanes::<lanes::Portable>(part)
+        self.chunk_lanes::<lanes::Portable>(part, scratch)
     }
 
     /// [`Gather::chunk_lanes`] with AVX lanes, compiled for AVX2, POPCNT and BMI1.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,popcnt,bmi1")]
-    unsafe fn chunk_avx2(&self, part: GatherPart<'_>) -> bool {
-        self.chunk_lanes::<lanes::Avx>(part)
+    unsafe fn chunk_avx2(&self, part: GatherPart<'_>, scratch: &mut WallScratch) -> bool {
+        self.chunk_lanes::<lanes::Avx>(part, scratch)
     }
 
     /// Pair sums (completed by [`Gather::chunk`]), wall contacts in wall order (evaluated
@@ -1531,7 +1607,11 @@ impl Gather<'_> {
     /// spin: the same operations as [`forces::sphere_wall`]), and the second half kick of the
     /// spheres from slot `first` on.
     #[inline(always)]
-    fn chunk_lanes<T: lanes::Lanes>(&self, part: GatherPart<'_>) -> bool {
+    fn chunk_lanes<T: lanes::Lanes>(
+        &self,
+        part: GatherPart<'_>,
+        scratch: &mut WallScratch,
+    ) -> bool {
         let GatherPart {
             first,
             sum_force,
@@ -1549,8 +1629,7 @@ impl Gather<'_> {
         } = part;
         let n_walls = self.n_walls;
         let n = force.len();
-        let mut hits = [WallHit::default(); WALL_HITS];
-        let mut out = [WallOut::default(); WALL_HITS];
+        let WallScratch { hits, out } = scratch;
         let mut start = 0;
         let mut work = GatherWork {
             first,
@@ -1602,9 +1681,9 @@ impl Gather<'_> {
                 velocity,
                 spin,
             };
-            self.wall_batches::<T>(&hits[..count], first, &spheres, wall_shear, &mut out);
+            self.wall_batches::<T>(&hits[..count], first, &spheres, wall_shear, out);
             // the wall forces added to the sums, in wall order per sphere
-            for (hit, o) in hits[..count].iter().zip(&out) {
+            for (hit, o) in hits[..count].iter().zip(out.iter()) {
                 let k = hit.sphere as usize;
                 sum_force[k] = add(sum_force[k], o.force);
                 sum_torque[k] = add(sum_torque[k], o.torque);

@@ -8,13 +8,14 @@
 //! and waits for all of them. Which thread computes what never changes a result.
 //!
 //! Within a pass, members may hand pieces of an array to each other: [`Shared`] lends pieces
-//! of a slice, and [`Handover`] tells the members waiting on a piece that its writer is done.
+//! of a slice, [`Handover`] tells the members waiting on a piece that its writer is done, and
+//! [`Claims`] lets a member that has run out of work take chunks of another's.
 
 use std::cell::Cell;
 use std::marker::PhantomData;
 use std::ops::Range;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 /// The work of one pass: called once with each member index.
@@ -258,5 +259,124 @@ impl Handover {
         for flag in &self.done[..t] {
             wait_until(|| flag.load(Ordering::Acquire));
         }
+    }
+
+    /// Waits until member `t` has raised its flag; what it wrote before is then visible to
+    /// this thread.
+    pub fn wait_for(&self, t: usize) {
+        let flag = &self.done[t];
+        wait_until(|| flag.load(Ordering::Acquire));
+    }
+}
+
+/// A range of items that its owner claims from the front, a chunk at a time, while members
+/// that have run out of work claim chunks from the back: every item is claimed exactly once,
+/// and the two ends meet wherever the work of the step has put them.
+pub struct Claims {
+    /// The unclaimed items: first (high 32 bits) to end (low 32 bits).
+    unclaimed: AtomicU64,
+}
+
+impl Claims {
+    /// Claims over `range` (none when it is empty or reversed). Panics if its end
+    /// is not below 2^32.
+    pub fn new(range: Range<usize>) -> Self {
+        let end = u32::try_from(range.end).expect("claims over items below 2^32") as u64;
+        let start = (range.start as u64).min(end);
+        Claims {
+            unclaimed: AtomicU64::new((start << 32) | end),
+        }
+    }
+
+    /// The next `chunk` unclaimed items from the front (fewer if fewer are left); `None`
+    /// once all are claimed.
+    pub fn front(&self, chunk: usize) -> Option<Range<usize>> {
+        self.claim(chunk, true)
+    }
+
+    /// The last `chunk` unclaimed items (fewer if fewer are left); `None` once all are
+    /// claimed.
+    pub fn back(&self, chunk: usize) -> Option<Range<usize>> {
+        self.claim(chunk, false)
+    }
+
+    fn claim(&self, chunk: usize, front: bool) -> Option<Range<usize>> {
+        assert!(chunk > 0, "claims of at least one item");
+        let mut now = self.unclaimed.load(Ordering::Relaxed);
+        loop {
+            let (first, end) = ((now >> 32) as usize, (now & 0xffff_ffff) as usize);
+            if first >= end {
+                return None;
+            }
+            let (rest, claimed) = if front {
+                let cut = first + chunk.min(end - first);
+                (cut..end, first..cut)
+            } else {
+                let cut = end - chunk.min(end - first);
+                (first..cut, cut..end)
+            };
+            let next = ((rest.start as u64) << 32) | rest.end as u64;
+            // one location: its read-modify-writes are totally ordered, so no item is claimed
+            // twice; what the claimed items hold is published by the pass's own flags
+            match self.unclaimed.compare_exchange_weak(
+                now,
+                next,
+                Ordering::Relaxed,
+                Ordering::Relaxed,
+            ) {
+                Ok(_) => return Some(claimed),
+                Err(seen) => now = seen,
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn claims_from_both_ends_take_every_item_once() {
+        // one owner from the front, two thieves from the back, with chunks that do not
+        // divide the range
+        let range = 17..10_017;
+        let claims = Claims::new(range.clone());
+        let taken: Vec<Vec<Range<usize>>> = std::thread::scope(|scope| {
+            // the first claim before the thieves start, so that the owner has chunks to check
+            let head = claims.front(7);
+            let owner = scope.spawn(|| {
+                head.into_iter()
+                    .chain(std::iter::from_fn(|| claims.front(7)))
+                    .collect()
+            });
+            let thieves: Vec<_> = (0..2)
+                .map(|_| scope.spawn(|| std::iter::from_fn(|| claims.back(3)).collect()))
+                .collect();
+            std::iter::once(owner)
+                .chain(thieves)
+                .map(|h| h.join().expect("no panic"))
+                .collect()
+        });
+        let mut seen = vec![0u32; range.end];
+        for r in taken.iter().flatten() {
+            assert!(!r.is_empty() && r.start >= range.start && r.end <= range.end);
+            for k in r.clone() {
+                seen[k] += 1;
+            }
+        }
+        assert!(seen[..range.start].iter().all(|&c| c == 0));
+        assert!(
+            seen[range.clone()].iter().all(|&c| c == 1),
+            "an item claimed twice or never"
+        );
+        // the owner's chunks are in order from the front, the thieves' from the back
+        assert_eq!(taken[0].first().map(|r| r.start), Some(range.start));
+        assert!(taken[0].windows(2).all(|w| w[0].end == w[1].start));
+        for thief in &taken[1..] {
+            assert!(thief.windows(2).all(|w| w[1].end <= w[0].start));
+        }
+        assert_eq!(claims.front(1), None);
+        assert_eq!(claims.back(1), None);
+        assert_eq!(Claims::new(5..5).back(1), None);
     }
 }
