@@ -2,7 +2,7 @@
 
 use flumecal::contact::{ContactModel, ContactTable, Material, PairInput, PairKind};
 use flumecal::engine::walls::closed_box;
-use flumecal::engine::{EngineSettings, Particles, Simulation, Wall};
+use flumecal::engine::{EngineSettings, Particles, Simulation, Wall, HOLD_BACK_MEMBER};
 use nalgebra::Vector3;
 
 const RADIUS: f64 = 0.008;
@@ -386,13 +386,11 @@ fn box_run(threads: usize, steps: u64) -> (Particles, flumecal::engine::PassTime
 
 /// 1500 spheres in six blocks, 3000 steps: the same result twice on one thread and on two,
 /// three and four, where the pairs of a part reach into the slots of the next, which are
-/// handed over, and where threads gather spheres of others that are behind (see the
-/// engine's fused pass; on two cores, three and four threads are behind often).
+/// handed over (see the engine's fused pass).
 #[test]
 fn same_result_on_one_to_four_threads_and_twice() {
     let (one, _) = box_run(1, 3000);
     assert_eq!(one, box_run(1, 3000).0, "two runs on one thread differ");
-    let mut stolen = 0;
     for threads in [2, 3, 4] {
         let (many, times) = box_run(threads, 3000);
         assert_eq!(one, many, "one and {threads} threads differ");
@@ -400,13 +398,30 @@ fn same_result_on_one_to_four_threads_and_twice() {
             times.handed_over > 0,
             "no slot handed over on {threads} threads"
         );
-        eprintln!(
-            "{threads} threads: {} slots gathered by another thread",
-            times.stolen
-        );
-        stolen += times.stolen;
     }
-    assert!(stolen > 0, "no thread gathered spheres of another");
+}
+
+/// A thread that has finished its spheres gathers those another has not got to yet; with
+/// one member held back 200 us every step, the other takes its chunks, and the result is
+/// that of one thread.
+#[test]
+fn a_thread_held_back_has_its_spheres_gathered_by_the_other_with_the_same_result() {
+    use std::sync::atomic::Ordering;
+    struct Release;
+    impl Drop for Release {
+        fn drop(&mut self) {
+            HOLD_BACK_MEMBER.store(usize::MAX, Ordering::Relaxed);
+        }
+    }
+    let (one, _) = box_run(1, 300);
+    let _release = Release;
+    HOLD_BACK_MEMBER.store(1, Ordering::Relaxed);
+    let (two, times) = box_run(2, 300);
+    assert_eq!(one, two, "one and two threads differ");
+    // member 1 completes its sums before it waits, so member 0 can take all its later
+    // chunks (about 600 slots per step when it runs meanwhile; on a loaded machine it may not)
+    eprintln!("{} slots gathered by the other thread", times.stolen);
+    assert!(times.stolen > 0, "member 0 took none of member 1's slots");
 }
 
 /// More than 64 walls (beyond the per-sphere wall masks) take the scalar wall path; far walls

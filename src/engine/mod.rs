@@ -975,6 +975,13 @@ struct FusedPart<'s> {
 const OWN_CHUNK: usize = 128;
 const STOLEN_CHUNK: usize = 32;
 
+/// For tests: the member of every fused pass that waits 200 us before it gathers its own
+/// spheres, so that the others take its chunks (`usize::MAX`, the default: none). It changes
+/// only who computes what, never a result.
+#[doc(hidden)]
+pub static HOLD_BACK_MEMBER: std::sync::atomic::AtomicUsize =
+    std::sync::atomic::AtomicUsize::new(usize::MAX);
+
 /// The pair pass and the gather pass of a step as one pass of the current team, part t of
 /// `block_cuts` (slots `slot_cuts[t]..slot_cuts[t + 1]`) on member t; returns whether the
 /// drift made a rebuild due, the seconds member 0 spent on its pairs, the number of slots
@@ -1153,6 +1160,9 @@ fn fused_pass(
                     sum_torque.piece_mut(mid..end),
                 );
             }
+        }
+        if HOLD_BACK_MEMBER.load(Ordering::Relaxed) == t {
+            std::thread::sleep(std::time::Duration::from_micros(200));
         }
         let mut drift_due = false;
         let scratch = &mut WallScratch::default();
