@@ -362,7 +362,7 @@ fn five_hundred_spheres_settle_in_a_box() {
 }
 
 /// The particles after `steps` steps of 1500 spheres falling in a box, on `threads` threads,
-/// and the slots gathered after a hand-over between threads (see `PassTimes::handed_over`).
+/// and the run's pass times (with the slots handed over or taken between threads).
 fn box_run(threads: usize, steps: u64) -> (Particles, flumecal::engine::PassTimes) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)

@@ -968,11 +968,12 @@ struct FusedPart<'s> {
     masks: &'s mut [u16],
 }
 
-/// Slots per chunk that a member of [`fused_pass`] claims of its own gather, and per chunk
-/// that it takes of another's (measured on 2 threads, 19 degrees, 1000-step segments of each
+/// Slots per chunk that a member of [`fused_pass`] claims of its own gather (and
+/// [`STOLEN_CHUNK`] per chunk that it takes of another's; measured on 2 threads, 19 degrees, 1000-step segments of each
 /// setting interleaved in one run: owner 64 / thief 64 2-3 % slower than 128 / 32; 128 / 32,
 /// 128 / 16 and 192 / 32 within noise of each other).
 const OWN_CHUNK: usize = 128;
+/// Slots per chunk that a member of [`fused_pass`] takes of another member's gather.
 const STOLEN_CHUNK: usize = 32;
 
 /// For tests: the member of every fused pass that waits 200 us before it gathers its own
@@ -1005,7 +1006,8 @@ pub static HOLD_BACK_MEMBER: std::sync::atomic::AtomicUsize =
 /// block boundaries: a member taking the other's last chunks evens that out.
 ///
 /// The sphere arrays, sums and cross lists are lent out piece by piece through
-/// [`team::Shared`] in that order.
+/// [`team::Shared`], each piece only in the phase of the pass that the SAFETY comment at its
+/// borrow names.
 fn fused_pass(
     pass: &pairs::PairPass<'_>,
     ctx: &Gather<'_>,
@@ -1072,44 +1074,68 @@ fn fused_pass(
     let pairs_seconds = AtomicU64::new(0);
     let handed_over = AtomicU64::new(0);
     let stolen = AtomicU64::new(0);
-    // The gather of slots `slots` of part `t`, whose sums have been completed. Only called
-    // (below) for slots whose sums are complete and which no other thread reads or writes
-    // while it runs: a claim from `claims`, after the `summed` flag of the slots' member.
-    // SAFETY: those calls are what makes the pieces below exclusive.
-    let gather_summed = |slots: std::ops::Range<usize>, t: usize, scratch: &mut WallScratch| unsafe {
-        let no_lists = pairs::CrossLists {
-            from: 0,
-            entries: &[],
-            len: &[],
-        };
-        let walls = slots.start * n_walls..slots.end * n_walls;
-        let part = GatherArrays {
-            position: position.piece_mut(slots.clone()),
-            velocity: velocity.piece_mut(slots.clone()),
-            spin: spin.piece_mut(slots.clone()),
-            force: old_force.piece_mut(slots.clone()),
-            torque: old_torque.piece_mut(slots.clone()),
-            wall_shear: wall_shear.piece_mut(walls),
+    // Gathers the unclaimed slots of member `owner`'s later slots (`mid..end`), claimed a
+    // chunk at a time from the front (the owner) or the back (another member) until none
+    // are left, once the owner's sums are complete; returns whether a rebuild is due and the
+    // slots gathered.
+    let gather_claims = |owner: usize, from_back: bool, scratch: &mut WallScratch| {
+        summed.wait_for(owner);
+        let (mut due, mut slots_done) = (false, 0);
+        loop {
+            let claim = if from_back {
+                claims[owner].back(STOLEN_CHUNK)
+            } else {
+                claims[owner].front(OWN_CHUNK)
+            };
+            let Some(slots) = claim else {
+                return (due, slots_done);
+            };
+            slots_done += slots.len();
+            // SAFETY: the owner's `summed` flag says these sums are complete; the claim gives
+            // the slots to this thread alone; and no member's pairs read them any more (the
+            // owner's are done, those of earlier members end below `mid`, later members' read
+            // only their own slots and beyond).
+            due |= unsafe {
+                let walls = slots.start * n_walls..slots.end * n_walls;
+                let part = GatherArrays {
+                    position: position.piece_mut(slots.clone()),
+                    velocity: velocity.piece_mut(slots.clone()),
+                    spin: spin.piece_mut(slots.clone()),
+                    force: old_force.piece_mut(slots.clone()),
+                    torque: old_torque.piece_mut(slots.clone()),
+                    wall_shear: wall_shear.piece_mut(walls),
+                }
+                .part(
+                    slots.start,
+                    slot_cuts[owner],
+                    // complete sums: no cross lists left to add
+                    pairs::CrossLists {
+                        from: 0,
+                        entries: &[],
+                        len: &[],
+                    },
+                    sum_force.piece_mut(slots.clone()),
+                    sum_torque.piece_mut(slots),
+                );
+                ctx.chunk(part, scratch)
+            };
         }
-        .part(
-            slots.start,
-            slot_cuts[t],
-            no_lists,
-            sum_force.piece_mut(slots.clone()),
-            sum_torque.piece_mut(slots),
-        );
-        ctx.chunk(part, scratch)
     };
     broadcast_parts(own, |o| {
         let t = o.member;
         let (b0, b1) = (block_cuts[t], block_cuts[t + 1]);
         let (first, end) = (slot_cuts[t], slot_cuts[t + 1]);
         let clock = std::time::Instant::now();
+        // raised when this member's sums are complete, or when its part panics before that
+        // (the others then go on, and the pass reports the panic)
+        let summed_flag = summed.raise_on_drop(t);
         {
             let _raised = pairs_done.raise_on_drop(t);
             // The slots these pairs read. Later members write those beyond `end` only after
-            // this member's flag is raised (they are below their `mid`); earlier members do
-            // not write slots from `first` on; this member's gather comes after.
+            // this member's flag is raised (they are below their `mid`). Other members write
+            // this member's slots only from its `mid` on and after its `summed` flag, and
+            // those of later members from their `mid` on (at or beyond `reads`, `reach` being
+            // a prefix maximum); this member's gather comes after.
             let reads = first..layout.reach_before(b1).max(end).min(n);
             // SAFETY: as said above, no thread writes `reads` while these pieces live.
             let (x, v, w) = unsafe {
@@ -1119,9 +1145,9 @@ fn fused_pass(
                     spin.piece(reads),
                 )
             };
-            // SAFETY: only this member writes its blocks' cross lists and its slots' sums;
-            // later members read the lists after this member's flag, and the sums are read
-            // after this member's `summed` flag or by this member.
+            // SAFETY: only this member writes its blocks' cross lists, and its slots' sums
+            // until its `summed` flag; later members read the lists after its `pairs_done`
+            // flag, and other members touch its sums only after its `summed` flag.
             let out = unsafe {
                 pairs::PairSums {
                     shear: o.shear,
@@ -1141,7 +1167,6 @@ fn fused_pass(
         let mid = mid(t);
         handed_over.fetch_add((mid - first) as u64, Ordering::Relaxed);
         {
-            let _summed = summed.raise_on_drop(t);
             // SAFETY: this member's cross lists are no longer written (its pairs are done),
             // and the sums of slots `mid..end` are read or written by no other member until
             // this member's `summed` flag is raised.
@@ -1161,16 +1186,12 @@ fn fused_pass(
                 );
             }
         }
+        drop(summed_flag);
         if HOLD_BACK_MEMBER.load(Ordering::Relaxed) == t {
             std::thread::sleep(std::time::Duration::from_micros(200));
         }
-        let mut drift_due = false;
         let scratch = &mut WallScratch::default();
-        while let Some(slots) = claims[t].front(OWN_CHUNK) {
-            // summed above; the claim gives these slots to this thread alone, and no
-            // member's pairs read them any more (see `reads`)
-            drift_due |= gather_summed(slots, t, scratch);
-        }
+        let (mut drift_due, _) = gather_claims(t, false, scratch);
         pairs_done.wait_before(t);
         // SAFETY: the earlier members' pairs are done: they no longer read slots
         // `first..mid` nor write their cross lists; no one else writes these slots.
@@ -1197,16 +1218,17 @@ fn fused_pass(
             )
         };
         drift_due |= ctx.chunk(border, scratch);
-        // then the other members' last chunks, once their sums are complete
+        // then the other members' last chunks, once their sums are complete (skipping
+        // those with none left)
+        let mut taken = 0;
         for v in (t + 1..parts).chain(0..t) {
-            summed.wait_for(v);
-            while let Some(slots) = claims[v].back(STOLEN_CHUNK) {
-                stolen.fetch_add(slots.len() as u64, Ordering::Relaxed);
-                // member v's flag says these sums are complete; the claim gives the slots to
-                // this thread alone, and no member's pairs read them any more
-                drift_due |= gather_summed(slots, v, scratch);
+            if !claims[v].is_empty() {
+                let (due, slots) = gather_claims(v, true, scratch);
+                drift_due |= due;
+                taken += slots;
             }
         }
+        stolen.fetch_add(taken as u64, Ordering::Relaxed);
         if drift_due {
             due.store(true, Ordering::Relaxed);
         }
@@ -1524,7 +1546,8 @@ impl GatherWork {
     fn store(&mut self, gather: &Gather<'_>) {
         let b = self.block;
         let spheres = ((b + 1) * pairs::BLOCK).min(self.end) - (b * pairs::BLOCK).max(self.first);
-        // added: a part's spheres may be gathered in two pieces (see `fused_pass`); the
+        // added: a part's spheres may be gathered in many chunks, by several threads (see
+        // `fused_pass`); the
         // counts are zeroed before each gather pass
         if let Some(c) = gather.gather_cost.get(b) {
             c.fetch_add(

@@ -224,8 +224,8 @@ impl<'a, T> Shared<'a, T> {
 }
 
 /// A flag per member of a pass: member t raises its flag when it has finished the writes that
-/// the later members wait for, and [`Handover::wait_before`] waits for the flags of all members
-/// before t. A [`Raised`] guard raises the flag when dropped, also when the member's part
+/// other members wait for; [`Handover::wait_before`] waits for the flags of all members
+/// before t, [`Handover::wait_for`] for one member's. A [`Raised`] guard raises the flag when dropped, also when the member's part
 /// panics (the waiting members then go on, and the pass reports the panic).
 pub struct Handover {
     done: Vec<AtomicBool>,
@@ -300,6 +300,12 @@ impl Claims {
         self.claim(chunk, false)
     }
 
+    /// True once every item is claimed (or was when this looked).
+    pub fn is_empty(&self) -> bool {
+        let now = self.unclaimed.load(Ordering::Relaxed);
+        (now >> 32) >= (now & 0xffff_ffff)
+    }
+
     fn claim(&self, chunk: usize, front: bool) -> Option<Range<usize>> {
         assert!(chunk > 0, "claims of at least one item");
         let mut now = self.unclaimed.load(Ordering::Relaxed);
@@ -337,46 +343,55 @@ mod tests {
 
     #[test]
     fn claims_from_both_ends_take_every_item_once() {
-        // one owner from the front, two thieves from the back, with chunks that do not
-        // divide the range
+        // one owner from the front, two thieves from the back, started together, with chunks
+        // that do not divide the range; repeated, since who gets what depends on timing
         let range = 17..10_017;
-        let claims = Claims::new(range.clone());
-        let taken: Vec<Vec<Range<usize>>> = std::thread::scope(|scope| {
-            // the first claim before the thieves start, so that the owner has chunks to check
-            let head = claims.front(7);
-            let owner = scope.spawn(|| {
-                head.into_iter()
-                    .chain(std::iter::from_fn(|| claims.front(7)))
-                    .collect()
+        for _ in 0..50 {
+            let claims = Claims::new(range.clone());
+            let start = std::sync::Barrier::new(3);
+            let take = |front: bool| {
+                start.wait();
+                let chunk = if front { 7 } else { 3 };
+                std::iter::from_fn(|| {
+                    if front {
+                        claims.front(chunk)
+                    } else {
+                        claims.back(chunk)
+                    }
+                })
+                .collect::<Vec<_>>()
+            };
+            let taken: Vec<Vec<Range<usize>>> = std::thread::scope(|scope| {
+                let hands = [true, false, false].map(|front| scope.spawn(move || take(front)));
+                hands.map(|h| h.join().expect("no panic")).into()
             });
-            let thieves: Vec<_> = (0..2)
-                .map(|_| scope.spawn(|| std::iter::from_fn(|| claims.back(3)).collect()))
-                .collect();
-            std::iter::once(owner)
-                .chain(thieves)
-                .map(|h| h.join().expect("no panic"))
-                .collect()
-        });
-        let mut seen = vec![0u32; range.end];
-        for r in taken.iter().flatten() {
-            assert!(!r.is_empty() && r.start >= range.start && r.end <= range.end);
-            for k in r.clone() {
-                seen[k] += 1;
+            let mut seen = vec![0u32; range.end];
+            for r in taken.iter().flatten() {
+                assert!(!r.is_empty() && r.start >= range.start && r.end <= range.end);
+                for k in r.clone() {
+                    seen[k] += 1;
+                }
             }
+            assert!(seen[..range.start].iter().all(|&c| c == 0));
+            assert!(
+                seen[range.clone()].iter().all(|&c| c == 1),
+                "an item claimed twice or never"
+            );
+            // the owner's chunks follow each other from the front, the thieves' go backwards
+            if let Some(r) = taken[0].first() {
+                assert_eq!(r.start, range.start);
+            }
+            assert!(taken[0].windows(2).all(|w| w[0].end == w[1].start));
+            for thief in &taken[1..] {
+                assert!(thief.windows(2).all(|w| w[1].end <= w[0].start));
+            }
+            assert!(claims.is_empty());
+            assert_eq!(claims.front(1), None);
+            assert_eq!(claims.back(1), None);
         }
-        assert!(seen[..range.start].iter().all(|&c| c == 0));
-        assert!(
-            seen[range.clone()].iter().all(|&c| c == 1),
-            "an item claimed twice or never"
-        );
-        // the owner's chunks are in order from the front, the thieves' from the back
-        assert_eq!(taken[0].first().map(|r| r.start), Some(range.start));
-        assert!(taken[0].windows(2).all(|w| w[0].end == w[1].start));
-        for thief in &taken[1..] {
-            assert!(thief.windows(2).all(|w| w[1].end <= w[0].start));
-        }
-        assert_eq!(claims.front(1), None);
-        assert_eq!(claims.back(1), None);
-        assert_eq!(Claims::new(5..5).back(1), None);
+        let empty = Claims::new(5..5);
+        assert!(empty.is_empty());
+        assert_eq!(empty.back(1), None);
+        assert!(!Claims::new(5..6).is_empty());
     }
 }
