@@ -968,10 +968,59 @@ struct FusedPart<'s> {
     masks: &'s mut [u16],
 }
 
-/// Slots per chunk that a member of [`fused_pass`] claims of its own gather (and
-/// [`STOLEN_CHUNK`] per chunk that it takes of another's; measured on 2 threads, 19 degrees, 1000-step segments of each
-/// setting interleaved in one run: owner 64 / thief 64 2-3 % slower than 128 / 32; 128 / 32,
-/// 128 / 16 and 192 / 32 within noise of each other).
+/// The gather pass's arrays, shared by the members of [`fused_pass`] (see [`GatherArrays`]
+/// and [`GatherPart`]).
+struct SharedGather<'s> {
+    position: team::Shared<'s, [f64; 3]>,
+    velocity: team::Shared<'s, [f64; 3]>,
+    spin: team::Shared<'s, [f64; 3]>,
+    force: team::Shared<'s, [f64; 3]>,
+    torque: team::Shared<'s, [f64; 3]>,
+    wall_shear: team::Shared<'s, [f64; 3]>,
+    sum_force: team::Shared<'s, [f64; 3]>,
+    sum_torque: team::Shared<'s, [f64; 3]>,
+    n_walls: usize,
+}
+
+impl SharedGather<'_> {
+    /// The gather's work on slots `slots`, of the part of the pair pass starting at
+    /// `part_first`, with cross lists `cross` (see [`GatherArrays::part`]).
+    ///
+    /// # Safety
+    /// No other thread may read or write these slots of any of the arrays while the part
+    /// lives.
+    unsafe fn part<'p>(
+        &'p self,
+        slots: std::ops::Range<usize>,
+        part_first: usize,
+        cross: pairs::CrossLists<'p>,
+    ) -> GatherPart<'p> {
+        let walls = slots.start * self.n_walls..slots.end * self.n_walls;
+        // SAFETY: the caller's contract.
+        unsafe {
+            GatherArrays {
+                position: self.position.piece_mut(slots.clone()),
+                velocity: self.velocity.piece_mut(slots.clone()),
+                spin: self.spin.piece_mut(slots.clone()),
+                force: self.force.piece_mut(slots.clone()),
+                torque: self.torque.piece_mut(slots.clone()),
+                wall_shear: self.wall_shear.piece_mut(walls),
+            }
+            .part(
+                slots.start,
+                part_first,
+                cross,
+                self.sum_force.piece_mut(slots.clone()),
+                self.sum_torque.piece_mut(slots),
+            )
+        }
+    }
+}
+
+/// Slots per chunk that a member of [`fused_pass`] claims of its own gather (measured on 2
+/// threads, 19 degrees, 1000-step segments of each setting interleaved in one run: own chunks
+/// of 64 and taken ones of 64 were 2-3 % slower than 128 / 32; 128 / 32, 128 / 16 and 192 /
+/// 32 were within noise of each other).
 const OWN_CHUNK: usize = 128;
 /// Slots per chunk that a member of [`fused_pass`] takes of another member's gather.
 const STOLEN_CHUNK: usize = 32;
@@ -1060,14 +1109,25 @@ fn fused_pass(
         .collect();
     let cross = team::Shared::new(cross);
     let cross_len = team::Shared::new(cross_len);
-    let sum_force = team::Shared::new(sum_force);
-    let sum_torque = team::Shared::new(sum_torque);
-    let position = team::Shared::new(gather.position);
-    let velocity = team::Shared::new(gather.velocity);
-    let spin = team::Shared::new(gather.spin);
-    let old_force = team::Shared::new(gather.force);
-    let old_torque = team::Shared::new(gather.torque);
-    let wall_shear = team::Shared::new(gather.wall_shear);
+    let arrays = SharedGather {
+        position: team::Shared::new(gather.position),
+        velocity: team::Shared::new(gather.velocity),
+        spin: team::Shared::new(gather.spin),
+        force: team::Shared::new(gather.force),
+        torque: team::Shared::new(gather.torque),
+        wall_shear: team::Shared::new(gather.wall_shear),
+        sum_force: team::Shared::new(sum_force),
+        sum_torque: team::Shared::new(sum_torque),
+        n_walls,
+    };
+    let SharedGather {
+        position,
+        velocity,
+        spin,
+        sum_force,
+        sum_torque,
+        ..
+    } = &arrays;
     let pairs_done = team::Handover::new(parts);
     let summed = team::Handover::new(parts);
     let due = AtomicBool::new(false);
@@ -1091,34 +1151,18 @@ fn fused_pass(
                 return (due, slots_done);
             };
             slots_done += slots.len();
+            // complete sums: no cross lists left to add
+            let no_lists = pairs::CrossLists {
+                from: 0,
+                entries: &[],
+                len: &[],
+            };
             // SAFETY: the owner's `summed` flag says these sums are complete; the claim gives
             // the slots to this thread alone; and no member's pairs read them any more (the
             // owner's are done, those of earlier members end below `mid`, later members' read
             // only their own slots and beyond).
-            due |= unsafe {
-                let walls = slots.start * n_walls..slots.end * n_walls;
-                let part = GatherArrays {
-                    position: position.piece_mut(slots.clone()),
-                    velocity: velocity.piece_mut(slots.clone()),
-                    spin: spin.piece_mut(slots.clone()),
-                    force: old_force.piece_mut(slots.clone()),
-                    torque: old_torque.piece_mut(slots.clone()),
-                    wall_shear: wall_shear.piece_mut(walls),
-                }
-                .part(
-                    slots.start,
-                    slot_cuts[owner],
-                    // complete sums: no cross lists left to add
-                    pairs::CrossLists {
-                        from: 0,
-                        entries: &[],
-                        len: &[],
-                    },
-                    sum_force.piece_mut(slots.clone()),
-                    sum_torque.piece_mut(slots),
-                );
-                ctx.chunk(part, scratch)
-            };
+            let part = unsafe { arrays.part(slots, slot_cuts[owner], no_lists) };
+            due |= ctx.chunk(part, scratch);
         }
     };
     broadcast_parts(own, |o| {
@@ -1201,21 +1245,7 @@ fn fused_pass(
                 entries: cross.piece(layout.cross_range(0..b1)),
                 len: cross_len.piece(0..b1),
             };
-            GatherArrays {
-                position: position.piece_mut(first..mid),
-                velocity: velocity.piece_mut(first..mid),
-                spin: spin.piece_mut(first..mid),
-                force: old_force.piece_mut(first..mid),
-                torque: old_torque.piece_mut(first..mid),
-                wall_shear: wall_shear.piece_mut(first * n_walls..mid * n_walls),
-            }
-            .part(
-                first,
-                first,
-                lists,
-                sum_force.piece_mut(first..mid),
-                sum_torque.piece_mut(first..mid),
-            )
+            arrays.part(first..mid, first, lists)
         };
         drift_due |= ctx.chunk(border, scratch);
         // then the other members' last chunks, once their sums are complete (skipping
@@ -1547,8 +1577,7 @@ impl GatherWork {
         let b = self.block;
         let spheres = ((b + 1) * pairs::BLOCK).min(self.end) - (b * pairs::BLOCK).max(self.first);
         // added: a part's spheres may be gathered in many chunks, by several threads (see
-        // `fused_pass`); the
-        // counts are zeroed before each gather pass
+        // `fused_pass`); the counts are zeroed before each gather pass
         if let Some(c) = gather.gather_cost.get(b) {
             c.fetch_add(
                 spheres as u32 + 4 * self.hits,

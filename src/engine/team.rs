@@ -225,8 +225,9 @@ impl<'a, T> Shared<'a, T> {
 
 /// A flag per member of a pass: member t raises its flag when it has finished the writes that
 /// other members wait for; [`Handover::wait_before`] waits for the flags of all members
-/// before t, [`Handover::wait_for`] for one member's. A [`Raised`] guard raises the flag when dropped, also when the member's part
-/// panics (the waiting members then go on, and the pass reports the panic).
+/// before t, [`Handover::wait_for`] for one member's. A [`Raised`] guard raises the flag when
+/// dropped, also when the member's part panics (the waiting members then go on, and the pass
+/// reports the panic).
 pub struct Handover {
     done: Vec<AtomicBool>,
 }
