@@ -413,8 +413,9 @@ impl Simulation {
             self.wall_shear
                 .extend_from_slice(&old_wall[k * n_walls..(k + 1) * n_walls]);
         }
+        let parts = self.team_size();
         self.neighbors
-            .rebuild(&self.particles, &order, &mut self.grid);
+            .rebuild_in_parts(&self.particles, &order, &mut self.grid, parts);
         self.mass.clear();
         self.mass
             .extend(self.particles.inv_mass.iter().map(|&m| 1.0 / m));

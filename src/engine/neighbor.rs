@@ -41,6 +41,80 @@ pub struct Grid {
     /// The old list's touching pairs by first slot: row i is `history[history_start[i]..]`.
     history_start: Vec<u32>,
     history: Vec<(u32, [f64; 3])>,
+    /// The pairs found by each part of the search.
+    found: Vec<Vec<Pair>>,
+}
+
+/// A grid of cubic cells of side `cell` (m) from the corner `lo`, `dims` cells per axis.
+#[derive(Clone, Copy)]
+struct Cells {
+    lo: [f64; 3],
+    dims: [usize; 3],
+    cell: f64,
+    skin: f64,
+}
+
+impl Cells {
+    /// The cell holding `p` (spheres beyond the grid in the nearest cell).
+    fn index(&self, p: [f64; 3]) -> [i64; 3] {
+        [0, 1, 2]
+            .map(|a| (((p[a] - self.lo[a]) / self.cell) as i64).clamp(0, self.dims[a] as i64 - 1))
+    }
+
+    /// The flat index of cell `c`.
+    fn flat(&self, c: [i64; 3]) -> usize {
+        (c[0] as usize * self.dims[1] + c[1] as usize) * self.dims[2] + c[2] as usize
+    }
+
+    /// Appends to `out` the pairs (i, j > i) of sphere `i` within reach (radii plus skin):
+    /// every sphere against spheres of higher slot in the 27 surrounding cells; when the
+    /// slots are in cell order (as after [`spatial_order`] with this cell size) those lie
+    /// only in the sphere's own cell and the 13 cells after it in cell order. The cells of
+    /// one (dx, dy) column next to each other in z are one run of `cell_items`.
+    fn pairs_of(
+        &self,
+        i: usize,
+        particles: &Particles,
+        cell_start: &[u32],
+        cell_items: &[u32],
+        in_cell_order: bool,
+        out: &mut Vec<Pair>,
+    ) {
+        let dims = self.dims;
+        let pi = particles.position[i];
+        let ri = particles.radius[i];
+        let ci = self.index(pi);
+        for dx in -1..=1i64 {
+            for dy in -1..=1i64 {
+                // in cell order: the own column from the own cell on, and later columns
+                let dz_from = match (in_cell_order, (dx, dy).cmp(&(0, 0))) {
+                    (true, std::cmp::Ordering::Less) => continue,
+                    (true, std::cmp::Ordering::Equal) => 0,
+                    _ => -1,
+                };
+                let (cx, cy) = (ci[0] + dx, ci[1] + dy);
+                if cx < 0 || cx >= dims[0] as i64 || cy < 0 || cy >= dims[1] as i64 {
+                    continue;
+                }
+                let z_lo = (ci[2] + dz_from).max(0);
+                let z_hi = (ci[2] + 1).min(dims[2] as i64 - 1);
+                let first = cell_start[self.flat([cx, cy, z_lo])] as usize;
+                let end = cell_start[self.flat([cx, cy, z_hi]) + 1] as usize;
+                let run = &cell_items[first..end];
+                // every sphere of the run written, only those in reach kept (no branch)
+                let base = out.len();
+                out.resize(base + run.len(), Pair { i: 0, j: 0 });
+                let mut kept = base;
+                for &j in run {
+                    let reach = ri + particles.radius[j as usize] + self.skin;
+                    let d = sub(particles.position[j as usize], pi);
+                    out[kept] = Pair { i: i as u32, j };
+                    kept += ((j as usize > i) & (dot(d, d) < reach * reach)) as usize;
+                }
+                out.truncate(kept);
+            }
+        }
+    }
 }
 
 impl NeighborList {
@@ -56,32 +130,45 @@ impl NeighborList {
     /// `old_slot[s]` is the slot in the current list of the sphere now in slot `s` (u32::MAX
     /// for a sphere not in it).
     pub fn rebuild(&mut self, particles: &Particles, old_slot: &[u32], grid: &mut Grid) {
+        self.rebuild_in_parts(particles, old_slot, grid, 1);
+    }
+
+    /// [`NeighborList::rebuild`] with the pair search and the history carry-over split into
+    /// `parts` pieces, run on the members of the current team when it has `parts` (see
+    /// [`super::broadcast_parts`]). The list is the same for every `parts`.
+    pub fn rebuild_in_parts(
+        &mut self,
+        particles: &Particles,
+        old_slot: &[u32],
+        grid: &mut Grid,
+        parts: usize,
+    ) {
         self.index_history(grid);
         let n = particles.len();
+        let parts = parts.max(1);
         let max_radius = particles.radius.iter().copied().fold(0.0, f64::max);
         let cell = (2.0 * max_radius + self.skin).max(1e-9);
         let (lo, dims) = bounds(&particles.position, cell);
-        let cell_index = |p: [f64; 3]| -> [i64; 3] {
-            [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as i64).clamp(0, dims[a] as i64 - 1))
+        let cells = Cells {
+            lo,
+            dims,
+            cell,
+            skin: self.skin,
         };
-        let flat = |c: [i64; 3]| -> usize {
-            (c[0] as usize * dims[1] + c[1] as usize) * dims[2] + c[2] as usize
-        };
-        let cells = dims[0] * dims[1] * dims[2];
         // counting sort of spheres into cells
         grid.cell_of.clear();
         grid.cell_of.extend(
             particles
                 .position
                 .iter()
-                .map(|&p| flat(cell_index(p)) as u32),
+                .map(|&p| cells.flat(cells.index(p)) as u32),
         );
         grid.cell_start.clear();
-        grid.cell_start.resize(cells + 1, 0);
+        grid.cell_start.resize(dims[0] * dims[1] * dims[2] + 1, 0);
         for &c in &grid.cell_of {
             grid.cell_start[c as usize + 1] += 1;
         }
-        for c in 0..cells {
+        for c in 0..grid.cell_start.len() - 1 {
             grid.cell_start[c + 1] += grid.cell_start[c];
         }
         grid.cell_items.clear();
@@ -91,60 +178,54 @@ impl NeighborList {
             grid.cell_items[fill[c as usize] as usize] = k as u32;
             fill[c as usize] += 1;
         }
-        // pairs: every sphere against spheres of higher slot in the 27 surrounding cells; when
-        // the slots are in cell order (as after `spatial_order` with this cell size) those lie
-        // only in the sphere's own cell and the 13 cells after it in cell order. The cells of
-        // one (dx, dy) column next to each other in z are one run of `cell_items`.
         let in_cell_order = grid.cell_of.windows(2).all(|w| w[0] <= w[1]);
-        self.pairs.clear();
-        for i in 0..n {
-            let pi = particles.position[i];
-            let ri = particles.radius[i];
-            let ci = cell_index(pi);
-            for dx in -1..=1i64 {
-                for dy in -1..=1i64 {
-                    // in cell order: the own column from the own cell on, and later columns
-                    let dz_from = match (in_cell_order, (dx, dy).cmp(&(0, 0))) {
-                        (true, std::cmp::Ordering::Less) => continue,
-                        (true, std::cmp::Ordering::Equal) => 0,
-                        _ => -1,
-                    };
-                    let (cx, cy) = (ci[0] + dx, ci[1] + dy);
-                    if cx < 0 || cx >= dims[0] as i64 || cy < 0 || cy >= dims[1] as i64 {
-                        continue;
-                    }
-                    let z_lo = (ci[2] + dz_from).max(0);
-                    let z_hi = (ci[2] + 1).min(dims[2] as i64 - 1);
-                    let first = grid.cell_start[flat([cx, cy, z_lo])] as usize;
-                    let end = grid.cell_start[flat([cx, cy, z_hi]) + 1] as usize;
-                    let run = &grid.cell_items[first..end];
-                    // every sphere of the run written, only those in reach kept (no branch)
-                    let base = self.pairs.len();
-                    self.pairs.resize(base + run.len(), Pair { i: 0, j: 0 });
-                    let mut kept = base;
-                    for &j in run {
-                        let reach = ri + particles.radius[j as usize] + self.skin;
-                        let d = sub(particles.position[j as usize], pi);
-                        self.pairs[kept] = Pair { i: i as u32, j };
-                        kept += ((j as usize > i) & (dot(d, d) < reach * reach)) as usize;
-                    }
-                    self.pairs.truncate(kept);
-                }
+        // the search, in ranges of first slots: each range's pairs sorted by (i, j) on their
+        // own, the ranges in order, make the whole list sorted
+        let Grid {
+            cell_start,
+            cell_items,
+            found,
+            history_start,
+            history,
+            ..
+        } = grid;
+        found.resize_with(parts, Vec::new);
+        let search: Vec<_> = found
+            .iter_mut()
+            .enumerate()
+            .map(|(t, out)| (t * n / parts..(t + 1) * n / parts, out))
+            .collect();
+        super::broadcast_parts(search, |(range, out)| {
+            // the list's header on this thread's stack: the parts' headers share a cache line
+            let mut list = std::mem::take(out);
+            list.clear();
+            for i in range {
+                cells.pairs_of(
+                    i,
+                    particles,
+                    cell_start,
+                    cell_items,
+                    in_cell_order,
+                    &mut list,
+                );
             }
+            // the cells are visited in a fixed order, but sort by (i, j) so the pair order
+            // depends only on slots
+            list.sort_unstable_by_key(|p| ((p.i as u64) << 32) | p.j as u64);
+            *out = list;
+        });
+        self.pairs.clear();
+        for f in found.iter() {
+            self.pairs.extend_from_slice(f);
         }
-        // the 27-cell scan visits cells in a fixed order, but sort by (i, j) so the pair order
-        // depends only on slots
-        self.pairs
-            .sort_unstable_by_key(|p| ((p.i as u64) << 32) | p.j as u64);
         // carry history over: the pair's spheres in the old list, the spring as the force on
         // the new first sphere
-        let history = |i: u32| {
+        let history_row = |i: u32| {
             let old = old_slot.get(i as usize).copied().unwrap_or(u32::MAX) as usize;
-            (old, grid.history_start.get(old..old + 2))
+            (old, history_start.get(old..old + 2))
         };
-        self.shear.clear();
-        self.shear.extend(self.pairs.iter().map(|p| {
-            let ((oi, row_i), (oj, row_j)) = (history(p.i), history(p.j));
+        let carried = |p: &Pair| {
+            let ((oi, row_i), (oj, row_j)) = (history_row(p.i), history_row(p.j));
             let (row, other, flip) = if oi < oj {
                 (row_i, oj, false)
             } else {
@@ -153,7 +234,7 @@ impl NeighborList {
             let Some(&[start, end]) = row else {
                 return [0.0; 3];
             };
-            let found = grid.history[start as usize..end as usize]
+            let found = history[start as usize..end as usize]
                 .iter()
                 .find(|h| h.0 as usize == other);
             match found {
@@ -161,7 +242,25 @@ impl NeighborList {
                 Some(&(_, s)) => s,
                 None => [0.0; 3],
             }
-        }));
+        };
+        self.shear.clear();
+        self.shear.resize(self.pairs.len(), [0.0; 3]);
+        let per_part = self.pairs.len().div_ceil(parts);
+        let mut rest = (&self.pairs[..], &mut self.shear[..]);
+        let carry: Vec<_> = (0..parts)
+            .map(|_| {
+                let len = per_part.min(rest.0.len());
+                let (pairs, later_pairs) = rest.0.split_at(len);
+                let (shear, later_shear) = std::mem::take(&mut rest.1).split_at_mut(len);
+                rest = (later_pairs, later_shear);
+                (pairs, shear)
+            })
+            .collect();
+        super::broadcast_parts(carry, |(pairs, shear)| {
+            for (p, s) in pairs.iter().zip(shear) {
+                *s = carried(p);
+            }
+        });
         self.reference.clear();
         self.reference.extend_from_slice(&particles.position);
         self.rebuilds += 1;
@@ -386,6 +485,44 @@ mod tests {
             carried += (*s != [0.0; 3]) as usize;
         }
         assert!(carried > 100, "only {carried} springs carried");
+    }
+
+    #[test]
+    fn a_rebuild_split_into_parts_gives_the_same_list_and_springs() {
+        // 400 spheres with springs on two pairs in three, the slots shuffled (27-cell search)
+        // or put in cell order (own and later cells): the list and the carried springs of a
+        // rebuild in 2, 3 or 4 parts (threads through rayon::join) equal those in one part
+        let (p, mut rng) = random_box(
+            0.15,
+            11,
+            |k| 500 + 3 * k,
+            |k| 0.007 + 0.001 * (k % 2) as f64,
+        );
+        let mut nl = NeighborList::new(0.0016);
+        nl.rebuild(&p, &[], &mut Grid::default());
+        for (k, s) in nl.shear.iter_mut().enumerate() {
+            if k % 3 != 2 {
+                *s = [k as f64, 1.0, -2.0];
+            }
+        }
+        let mut shuffled: Vec<u32> = (0..p.len() as u32).collect();
+        for k in (1..shuffled.len()).rev() {
+            shuffled.swap(k, (rng.uniform() * (k + 1) as f64) as usize);
+        }
+        let cell_order = spatial_order(&p, 2.0 * 0.008 + 0.0016);
+        for order in [shuffled, cell_order] {
+            let mut q = p.clone();
+            q.permute(&order);
+            let mut one = nl.clone();
+            one.rebuild(&q, &order, &mut Grid::default());
+            assert!(one.pairs.len() > 200, "only {} pairs", one.pairs.len());
+            assert!(one.shear.iter().filter(|s| **s != [0.0; 3]).count() > 100);
+            for parts in 2..=4 {
+                let mut split = nl.clone();
+                split.rebuild_in_parts(&q, &order, &mut Grid::default(), parts);
+                assert_eq!(split, one, "{parts} parts");
+            }
+        }
     }
 
     #[test]
