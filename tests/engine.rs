@@ -362,8 +362,9 @@ fn five_hundred_spheres_settle_in_a_box() {
 }
 
 /// The particles after `steps` steps of 1500 spheres falling in a box, on `threads` threads,
-/// and the run's pass times (with the slots handed over or taken between threads).
-fn box_run(threads: usize, steps: u64) -> (Particles, flumecal::engine::PassTimes) {
+/// the run's pass times (with the slots handed over or taken between threads) and its number
+/// of neighbour-list rebuilds (each split between the threads).
+fn box_run(threads: usize, steps: u64) -> (Particles, flumecal::engine::PassTimes, u64) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -380,19 +381,21 @@ fn box_run(threads: usize, steps: u64) -> (Particles, flumecal::engine::PassTime
         )
         .unwrap();
         s.run_steps(steps).unwrap();
-        (s.particles, s.timings)
+        let rebuilds = s.neighbors().rebuilds;
+        (s.particles, s.timings, rebuilds)
     })
 }
 
 /// 1500 spheres in six blocks, 3000 steps: the same result twice on one thread and on two,
 /// three and four, where the pairs of a part reach into the slots of the next, which are
-/// handed over (see the engine's fused pass).
+/// handed over (see the engine's fused pass), and the rebuilds are split between threads.
 #[test]
 fn same_result_on_one_to_four_threads_and_twice() {
-    let (one, _) = box_run(1, 3000);
+    let (one, _, rebuilds) = box_run(1, 3000);
+    assert!(rebuilds > 5, "only {rebuilds} rebuilds");
     assert_eq!(one, box_run(1, 3000).0, "two runs on one thread differ");
     for threads in [2, 3, 4] {
-        let (many, times) = box_run(threads, 3000);
+        let (many, times, _) = box_run(threads, 3000);
         assert_eq!(one, many, "one and {threads} threads differ");
         assert!(
             times.handed_over > 0,
@@ -413,10 +416,10 @@ fn a_thread_held_back_has_its_spheres_gathered_by_the_other_with_the_same_result
             HOLD_BACK_MEMBER.store(usize::MAX, Ordering::Relaxed);
         }
     }
-    let (one, _) = box_run(1, 300);
+    let (one, ..) = box_run(1, 300);
     let _release = Release;
     HOLD_BACK_MEMBER.store(1, Ordering::Relaxed);
-    let (two, times) = box_run(2, 300);
+    let (two, times, _) = box_run(2, 300);
     assert_eq!(one, two, "one and two threads differ");
     // member 1 completes its sums before it waits, so member 0 can take all its later
     // chunks (about 600 slots per step when it runs meanwhile; on a loaded machine it may not)

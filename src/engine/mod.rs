@@ -445,25 +445,35 @@ impl Simulation {
         let n_walls = self.walls.len().max(1);
         let skin = self.neighbors.skin;
         let p = &self.particles;
+        let walls = &self.walls;
         self.near_walls.clear();
-        for k in 0..p.len() {
-            let mut mask = 0u64;
-            for (w, wall) in self.walls.iter().enumerate() {
-                let near = wall.active
-                    && (wall.velocity != [0.0; 3] || {
-                        let h = wall.plane_distance(p.position[k]);
-                        h < p.radius[k] + skin || h.is_nan()
-                    });
-                if w >= 64 {
-                    // more than 64 walls: the gather tests all of them
-                } else if near {
-                    mask |= 1u64 << w;
-                } else {
-                    self.wall_shear[k * n_walls + w] = [0.0; 3];
+        self.near_walls.resize(p.len(), 0);
+        // in slot ranges, one per member of the team
+        let parts = self.team_size();
+        let cuts: Vec<usize> = (0..=parts).map(|t| t * p.len() / parts).collect();
+        let pieces: Vec<_> = split_at_cuts(&mut self.near_walls, &cuts, 1)
+            .zip(split_at_cuts(&mut self.wall_shear, &cuts, n_walls))
+            .zip(&cuts)
+            .collect();
+        broadcast_parts(pieces, |((near_walls, wall_shear), &first)| {
+            for (k, mask) in near_walls.iter_mut().enumerate() {
+                let slot = first + k;
+                for (w, wall) in walls.iter().enumerate() {
+                    let near = wall.active
+                        && (wall.velocity != [0.0; 3] || {
+                            let h = wall.plane_distance(p.position[slot]);
+                            h < p.radius[slot] + skin || h.is_nan()
+                        });
+                    if w >= 64 {
+                        // more than 64 walls: the gather tests all of them
+                    } else if near {
+                        *mask |= 1u64 << w;
+                    } else {
+                        wall_shear[k * n_walls + w] = [0.0; 3];
+                    }
                 }
             }
-            self.near_walls.push(mask);
-        }
+        });
         self.near_for = Some(self.walls.iter().map(WallKey::of).collect());
     }
 

@@ -334,10 +334,21 @@ pub fn spatial_order(particles: &Particles, cell: f64) -> Vec<u32> {
         let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
         (c[0] * dims[1] + c[1]) * dims[2] + c[2]
     };
-    let keys: Vec<usize> = particles.position.iter().map(|&p| key(p)).collect();
-    let mut order: Vec<u32> = (0..particles.len() as u32).collect();
-    // (key, slot) pairs are distinct: an unstable sort gives the one order
-    order.sort_unstable_by_key(|&k| (keys[k as usize], k));
+    let keys: Vec<u32> = particles.position.iter().map(|&p| key(p) as u32).collect();
+    // a counting sort by cell, stable: slots ascending within a cell, the order of
+    // sorting by (cell, slot)
+    let mut start = vec![0u32; dims[0] * dims[1] * dims[2] + 1];
+    for &c in &keys {
+        start[c as usize + 1] += 1;
+    }
+    for c in 1..start.len() {
+        start[c] += start[c - 1];
+    }
+    let mut order = vec![0u32; keys.len()];
+    for (k, &c) in keys.iter().enumerate() {
+        order[start[c as usize] as usize] = k as u32;
+        start[c as usize] += 1;
+    }
     order
 }
 
@@ -485,6 +496,28 @@ mod tests {
             carried += (*s != [0.0; 3]) as usize;
         }
         assert!(carried > 100, "only {carried} springs carried");
+    }
+
+    #[test]
+    fn spatial_order_sorts_slots_by_cell_then_slot() {
+        // 400 spheres in a 0.15 m box, cells of 0.02 m: the order is a permutation whose
+        // cells (x-major) never decrease and whose slots rise within a cell
+        let (p, _) = random_box(0.15, 3, |k| k, |_| 0.008);
+        let cell = 0.02;
+        let order = spatial_order(&p, cell);
+        let (lo, dims) = bounds(&p.position, cell);
+        let key = |k: u32| {
+            let x = p.position[k as usize];
+            let c = [0, 1, 2].map(|a| (((x[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
+            (c[0] * dims[1] + c[1]) * dims[2] + c[2]
+        };
+        let mut seen = order.clone();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..400).collect::<Vec<u32>>());
+        assert!(dims.iter().product::<usize>() > 100, "{dims:?}");
+        for w in order.windows(2) {
+            assert!((key(w[0]), w[0]) < (key(w[1]), w[1]), "{w:?}");
+        }
     }
 
     #[test]
