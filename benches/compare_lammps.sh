@@ -2,7 +2,9 @@
 # Times the LAMMPS peer (pair gran/hooke/history, one MPI rank, one OpenMP thread) and
 # flumecal's `cargo bench --bench lammps` (one thread, then two) on the same scene, back to
 # back, and prints the ratios of particle-steps per second: ours / LAMMPS, and ours on two
-# threads / ours on one.
+# threads / ours on one. Then it runs one thread and two side by side in one process, in
+# turns of 1000 steps (FLUMECAL_INTERLEAVE=2), for a two-thread ratio that a noisy machine
+# moves less; set INTERLEAVED=no to skip that run.
 #
 # usage: benches/compare_lammps.sh [VENV_DIR]
 #   VENV_DIR   venv holding bin/lmp (default $LAMMPS_VENV or /tmp/lmp); LAMMPS is installed
@@ -60,3 +62,9 @@ awk -v t="$l_time" -v p="$l_procs" -v n="$l_steps" -v m="$l_atoms" -v ours="$our
     printf "ratio flumecal / LAMMPS = %.2f\n", ours / lammps
     printf "flumecal 2 threads: %.3e particle-steps/s = %.2fx our 1 thread, %.2fx LAMMPS 1 proc\n", ours2, ours2 / ours, ours2 / lammps
 }'
+
+if [ "${INTERLEAVED:-yes}" != no ]; then
+    echo "== flumecal (benches/lammps.rs, 1 and 2 threads in turns of 1000 steps, one process)"
+    (cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" FLUMECAL_INTERLEAVE=2 \
+        cargo bench --bench lammps 2>/dev/null) | grep '^interleaved'
+fi

@@ -8,7 +8,9 @@
 //! Env: FLUMECAL_LAMMPS_DIR (folder with settled.data; default ../shared/peers/lammps from the
 //! crate root), FLUMECAL_LAMMPS_TEND (simulated seconds, default 0.2), FLUMECAL_THREADS (rayon
 //! threads, default 1), FLUMECAL_LAMMPS_SKIN (Verlet skin as a fraction of D; default our
-//! engine's, 0.05; the peer's input uses 0.1, `neighbor 0.0016 bin`). Run with
+//! engine's, 0.05; the peer's input uses 0.1, `neighbor 0.0016 bin`), FLUMECAL_INTERLEAVE (a
+//! thread count T: run the scene on one thread and on T side by side in one process, in turns
+//! of 1000 steps, and print both rates and their ratio instead). Run with
 //! `cargo bench --bench lammps`.
 
 use flumecal::contact::{
@@ -177,6 +179,47 @@ fn peak_rss_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// Runs the scene on one thread and on `threads` side by side in one process, in turns of
+/// 1000 steps, so that both see the same spells of a noisy machine; checks that they end in
+/// the same state and prints both rates and their ratio.
+fn interleaved(dir: &Path, skin: f64, t_end: f64, threads: usize) {
+    let pools = [1, threads].map(|t| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .expect("thread pool")
+    });
+    let mut sims = [scene(dir, skin), scene(dir, skin)];
+    let mut secs = [0.0; 2];
+    let turn = 1000.0 * DT;
+    let mut until = 0.0;
+    while until < t_end - 0.5 * DT {
+        until = (until + turn).min(t_end);
+        for k in 0..2 {
+            let start = Instant::now();
+            pools[k].install(|| sims[k].run_until(until).expect("healthy run"));
+            secs[k] += start.elapsed().as_secs_f64();
+        }
+    }
+    assert!(
+        sims[0].particles == sims[1].particles,
+        "1 and {threads} threads ended in different states"
+    );
+    let rate = |k: usize| sims[k].particle_steps as f64 / secs[k];
+    println!(
+        "interleaved turns of 1000 steps, t_end = {t_end} s: 1 thread {:.4e}, {threads} threads {:.4e} particle-steps/s = {:.2}x (the same final state)",
+        rate(0),
+        rate(1),
+        rate(1) / rate(0)
+    );
+    println!(
+        "FLUMECAL_LAMMPS_INTERLEAVED threads={threads} wall_s={:.3},{:.3} ratio={:.3}",
+        secs[0],
+        secs[1],
+        rate(1) / rate(0)
+    );
+}
+
 fn main() {
     let dir = std::env::var("FLUMECAL_LAMMPS_DIR")
         .map(PathBuf::from)
@@ -195,6 +238,11 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(EngineSettings::default().skin_fraction);
+    if let Ok(t) = std::env::var("FLUMECAL_INTERLEAVE") {
+        let threads = t.parse().expect("FLUMECAL_INTERLEAVE: a thread count");
+        interleaved(&dir, skin, t_end, threads);
+        return;
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
