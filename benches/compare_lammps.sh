@@ -4,7 +4,10 @@
 # back, and prints the ratios of particle-steps per second: ours / LAMMPS, and ours on two
 # threads / ours on one. Then it runs one thread and two side by side in one process, in
 # turns of 1000 steps (FLUMECAL_INTERLEAVE=2), for a two-thread ratio that a noisy machine
-# moves less; set INTERLEAVED=no to skip that run.
+# moves less; set INTERLEAVED=no to skip that run. Last, it runs LAMMPS and our one-thread
+# bench at the same time, one on each core, twice with the cores swapped (our bench repeated
+# while LAMMPS runs; only our runs that end before LAMMPS does count), so that both sides
+# see the same spells; set CONCURRENT=no to skip that (it needs two cores and taskset).
 #
 # usage: benches/compare_lammps.sh [VENV_DIR]
 #   VENV_DIR   venv holding bin/lmp (default $LAMMPS_VENV or /tmp/lmp); LAMMPS is installed
@@ -67,4 +70,35 @@ if [ "${INTERLEAVED:-yes}" != no ]; then
     echo "== flumecal (benches/lammps.rs, 1 and 2 threads in turns of 1000 steps, one process)"
     (cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" FLUMECAL_INTERLEAVE=2 \
         cargo bench --bench lammps 2>/dev/null) | grep '^interleaved'
+fi
+
+if [ "${CONCURRENT:-yes}" != no ] && command -v taskset >/dev/null && [ "$(nproc)" -ge 2 ]; then
+    echo "== LAMMPS and flumecal (1 thread) at the same time, one per core"
+    for cores in "0 1" "1 0"; do
+        read -r l_core o_core <<<"$cores"
+        (cd "$tmp" && OMP_NUM_THREADS=1 taskset -c "$l_core" "$venv/bin/lmp" -in in.avalanche \
+            -var model legacy -var tend "$tend" -var dump no -log concurrent.log \
+            >concurrent.out 2>&1) &
+        lmp_pid=$!
+        rates=()
+        while kill -0 "$lmp_pid" 2>/dev/null; do
+            r=$(cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" \
+                FLUMECAL_THREADS=1 taskset -c "$o_core" cargo bench --bench lammps 2>/dev/null |
+                sed -n 's/.*particle_steps_per_s=\([0-9.eE+-]*\).*/\1/p')
+            if kill -0 "$lmp_pid" 2>/dev/null; then rates+=("$r"); fi
+        done
+        wait "$lmp_pid" || { tail -20 "$tmp/concurrent.out"; exit 1; }
+        c_loop=$(grep -m1 '^Loop time of' "$tmp/concurrent.out")
+        if [ "${#rates[@]}" -eq 0 ]; then
+            echo "LAMMPS on core $l_core ended before a run of ours did: no ratio"
+            continue
+        fi
+        echo "$c_loop" | awk -v rates="${rates[*]}" -v lc="$l_core" -v oc="$o_core" '{
+            lammps = $12 * $9 / $4
+            n = split(rates, r, " "); sum = 0
+            for (k = 1; k <= n; k++) sum += r[k]
+            ours = sum / n
+            printf "LAMMPS on core %d: %.3e particle-steps/s (%.2f s loop); flumecal on core %d: %.3e (mean of %d runs): ratio %.2f\n", lc, lammps, $4, oc, ours, n, ours / lammps
+        }'
+    done
 fi
