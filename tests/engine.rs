@@ -361,6 +361,47 @@ fn five_hundred_spheres_settle_in_a_box() {
     assert!(max_speed < 0.01, "still moving at {max_speed} m/s");
 }
 
+/// The health check's overlap test (no square roots where it can rule a contact out) finds
+/// the same worst overlap as the full one whenever that exceeds the limit, and nothing
+/// otherwise, at limits around the worst: 300 spheres that have fallen onto the base of a box
+/// for 0.05 s (worst between spheres), and one sphere sunk 0.1 mm into the base (worst
+/// against a wall).
+#[test]
+fn the_health_checks_overlap_test_agrees_with_the_full_one() {
+    let (lo, hi) = ([0.0; 3], [0.2, 0.3, 0.1]);
+    let sim = |particles: Particles| {
+        Simulation::new(
+            particles,
+            closed_box(lo, hi),
+            table(0.9, [0.3; 3]),
+            settings(2e-6, [0.0, -9.81, 0.0]),
+        )
+        .unwrap()
+    };
+    let mut fallen = sim(random_spheres(300, lo, hi, 3));
+    fallen.run_until(0.05).unwrap();
+    let mut one = Particles::default();
+    one.push(7, [0.1, 0.0079, 0.05], 0.008, 2500.0);
+    for s in [fallen, sim(one)] {
+        let full = s.max_overlap();
+        assert!(full.0 > 1e-4, "worst overlap only {}", full.0);
+        let worst = full.0;
+        for limit in [
+            -0.1,
+            0.0,
+            0.5 * worst,
+            worst * (1.0 - 1e-12),
+            worst,
+            worst * (1.0 + 1e-12),
+            2.0 * worst,
+            0.5,
+        ] {
+            let want = (worst > limit).then_some(full);
+            assert_eq!(s.max_overlap_beyond(limit), want, "limit {limit}");
+        }
+    }
+}
+
 /// The particles after `steps` steps of 1500 spheres falling in a box, on `threads` threads,
 /// the run's pass times (with the slots handed over or taken between threads) and its number
 /// of neighbour-list rebuilds (each split between the threads).

@@ -813,6 +813,47 @@ impl Simulation {
         worst
     }
 
+    /// [`Simulation::max_overlap`] where it exceeds `limit` (a fraction of the smaller
+    /// diameter), else `None`: the same worst fraction and sphere, found by evaluating only
+    /// the contacts that a test without square roots or divisions cannot rule out (the
+    /// health check's form, about five times cheaper).
+    pub fn max_overlap_beyond(&self, limit: f64) -> Option<(f64, Option<usize>)> {
+        let p = &self.particles;
+        // a margin of 1e-9 of the reach keeps every contact whose rounded fraction can exceed
+        // `limit` (the rounding errors are about 1e-16 of it)
+        let margin = 1e-9;
+        let mut worst = (0.0, None);
+        for pr in &self.neighbors.pairs {
+            let (i, j) = (pr.i as usize, pr.j as usize);
+            let (ri, rj) = (p.radius[i], p.radius[j]);
+            // fraction > limit needs dist < ri + rj - 2 min(ri, rj) limit
+            let reach = ri + rj;
+            let bound = reach - 2.0 * ri.min(rj) * limit + margin * reach;
+            let d = sub(p.position[j], p.position[i]);
+            if bound > 0.0 && dot(d, d) < bound * bound {
+                let frac = (reach - dot(d, d).sqrt()) / (2.0 * ri.min(rj));
+                if frac > worst.0 {
+                    worst = (frac, Some(i));
+                }
+            }
+        }
+        for (k, pos) in p.position.iter().enumerate() {
+            let r = p.radius[k];
+            // the rectangle's nearest point is no nearer than its plane
+            let bound = r * (1.0 - 2.0 * limit) + margin * r;
+            for w in self.walls.iter().filter(|w| w.active) {
+                if w.plane_distance(*pos).abs() < bound {
+                    let d = sub(*pos, w.closest_point(*pos));
+                    let frac = (r - dot(d, d).sqrt()) / (2.0 * r);
+                    if frac > worst.0 {
+                        worst = (frac, Some(k));
+                    }
+                }
+            }
+        }
+        (worst.0 > limit).then_some(worst)
+    }
+
     /// Checks for NaN, excessive overlap, spheres through walls and energy growth.
     pub fn check_health(&self) -> Result<()> {
         let p = &self.particles;
@@ -836,8 +877,7 @@ impl Simulation {
                 }
             }
         }
-        let (overlap, who) = self.max_overlap();
-        if overlap > self.settings.max_overlap_fraction {
+        if let Some((overlap, who)) = self.max_overlap_beyond(self.settings.max_overlap_fraction) {
             return Err(Error::Numerical {
                 time: self.time,
                 sphere: who.map(|k| p.id[k] as usize),
