@@ -5,9 +5,11 @@
 # threads / ours on one. Then it runs one thread and two side by side in one process, in
 # turns of 1000 steps (FLUMECAL_INTERLEAVE=2), for a two-thread ratio that a noisy machine
 # moves less; set INTERLEAVED=no to skip that run. Last, it runs LAMMPS and our one-thread
-# bench at the same time, one on each core, twice with the cores swapped (our bench repeated
-# while LAMMPS runs; only our runs that end before LAMMPS does count), so that both sides
-# see the same spells; set CONCURRENT=no to skip that (it needs two cores and taskset).
+# bench at the same time, one on each of the first two CPUs the script may use, twice with
+# the two swapped (our bench repeated while LAMMPS runs; only our runs that end before
+# LAMMPS does count), so that both sides see the same spells; set CONCURRENT=no to skip that
+# (it needs two CPUs and taskset; on a machine with hyperthreads, pick two cores yourself
+# with taskset on the whole script).
 #
 # usage: benches/compare_lammps.sh [VENV_DIR]
 #   VENV_DIR   venv holding bin/lmp (default $LAMMPS_VENV or /tmp/lmp); LAMMPS is installed
@@ -68,13 +70,27 @@ awk -v t="$l_time" -v p="$l_procs" -v n="$l_steps" -v m="$l_atoms" -v ours="$our
 
 if [ "${INTERLEAVED:-yes}" != no ]; then
     echo "== flumecal (benches/lammps.rs, 1 and 2 threads in turns of 1000 steps, one process)"
-    (cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" FLUMECAL_INTERLEAVE=2 \
-        cargo bench --bench lammps 2>/dev/null) | grep '^interleaved'
+    if (cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" FLUMECAL_INTERLEAVE=2 \
+        cargo bench --bench lammps >"$tmp/interleaved.out" 2>&1); then
+        grep '^interleaved' "$tmp/interleaved.out"
+    else
+        echo "the interleaved run failed:"; tail -20 "$tmp/interleaved.out"; exit 1
+    fi
 fi
 
-if [ "${CONCURRENT:-yes}" != no ] && command -v taskset >/dev/null && [ "$(nproc)" -ge 2 ]; then
-    echo "== LAMMPS and flumecal (1 thread) at the same time, one per core"
-    for cores in "0 1" "1 0"; do
+# two CPUs this script may use (the first two of its allowed list)
+cpus=()
+if command -v taskset >/dev/null; then
+    allowed=$(awk '/^Cpus_allowed_list/ {print $2}' /proc/self/status)
+    for range in ${allowed//,/ }; do
+        for ((c = ${range%-*}; c <= ${range#*-}; c++)); do cpus+=("$c"); done
+    done
+fi
+if [ "${CONCURRENT:-yes}" != no ] && [ "${#cpus[@]}" -ge 2 ]; then
+    echo "== LAMMPS and flumecal (1 thread) at the same time, one per CPU (${cpus[0]}, ${cpus[1]})"
+    lmp_pid=
+    trap '[ -n "$lmp_pid" ] && kill "$lmp_pid" 2>/dev/null; rm -rf "$tmp"' EXIT
+    for cores in "${cpus[0]} ${cpus[1]}" "${cpus[1]} ${cpus[0]}"; do
         read -r l_core o_core <<<"$cores"
         (cd "$tmp" && OMP_NUM_THREADS=1 taskset -c "$l_core" "$venv/bin/lmp" -in in.avalanche \
             -var model legacy -var tend "$tend" -var dump no -log concurrent.log \
@@ -82,15 +98,19 @@ if [ "${CONCURRENT:-yes}" != no ] && command -v taskset >/dev/null && [ "$(nproc
         lmp_pid=$!
         rates=()
         while kill -0 "$lmp_pid" 2>/dev/null; do
-            r=$(cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" \
-                FLUMECAL_THREADS=1 taskset -c "$o_core" cargo bench --bench lammps 2>/dev/null |
-                sed -n 's/.*particle_steps_per_s=\([0-9.eE+-]*\).*/\1/p')
-            if kill -0 "$lmp_pid" 2>/dev/null; then rates+=("$r"); fi
+            if ! (cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" \
+                FLUMECAL_THREADS=1 taskset -c "$o_core" cargo bench --bench lammps \
+                >"$tmp/ours.out" 2>&1); then
+                echo "our bench failed:"; tail -20 "$tmp/ours.out"; exit 1
+            fi
+            r=$(sed -n 's/.*particle_steps_per_s=\([0-9.eE+-]*\).*/\1/p' "$tmp/ours.out")
+            if [ -n "$r" ] && kill -0 "$lmp_pid" 2>/dev/null; then rates+=("$r"); fi
         done
         wait "$lmp_pid" || { tail -20 "$tmp/concurrent.out"; exit 1; }
+        lmp_pid=
         c_loop=$(grep -m1 '^Loop time of' "$tmp/concurrent.out")
         if [ "${#rates[@]}" -eq 0 ]; then
-            echo "LAMMPS on core $l_core ended before a run of ours did: no ratio"
+            echo "LAMMPS on CPU $l_core ended before a run of ours did: no ratio"
             continue
         fi
         echo "$c_loop" | awk -v rates="${rates[*]}" -v lc="$l_core" -v oc="$o_core" '{
@@ -98,7 +118,7 @@ if [ "${CONCURRENT:-yes}" != no ] && command -v taskset >/dev/null && [ "$(nproc
             n = split(rates, r, " "); sum = 0
             for (k = 1; k <= n; k++) sum += r[k]
             ours = sum / n
-            printf "LAMMPS on core %d: %.3e particle-steps/s (%.2f s loop); flumecal on core %d: %.3e (mean of %d runs): ratio %.2f\n", lc, lammps, $4, oc, ours, n, ours / lammps
+            printf "LAMMPS on CPU %d: %.3e particle-steps/s (%.2f s loop); flumecal on CPU %d: %.3e (mean of %d runs): ratio %.2f\n", lc, lammps, $4, oc, ours, n, ours / lammps
         }'
     done
 fi

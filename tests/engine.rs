@@ -363,9 +363,8 @@ fn five_hundred_spheres_settle_in_a_box() {
 
 /// The health check's overlap test (no square roots where it can rule a contact out) finds
 /// the same worst overlap as the full one whenever that exceeds the limit, and nothing
-/// otherwise, at limits around the worst: 300 spheres that have fallen onto the base of a box
-/// for 0.05 s (worst between spheres), and one sphere sunk 0.1 mm into the base (worst
-/// against a wall).
+/// otherwise, at limits around the worst: 300 spheres of two sizes that have fallen onto the
+/// base of a box for 0.05 s, and one sphere sunk 0.1 mm into the base (worst against a wall).
 #[test]
 fn the_health_checks_overlap_test_agrees_with_the_full_one() {
     let (lo, hi) = ([0.0; 3], [0.2, 0.3, 0.1]);
@@ -378,7 +377,12 @@ fn the_health_checks_overlap_test_agrees_with_the_full_one() {
         )
         .unwrap()
     };
-    let mut fallen = sim(random_spheres(300, lo, hi, 3));
+    // two sizes, so that the smaller radius of a pair sets its fraction
+    let mut spheres = random_spheres(300, lo, hi, 3);
+    for r in spheres.radius.iter_mut().step_by(3) {
+        *r *= 0.75;
+    }
+    let mut fallen = sim(spheres);
     fallen.run_until(0.05).unwrap();
     let mut one = Particles::default();
     one.push(7, [0.1, 0.0079, 0.05], 0.008, 2500.0);

@@ -816,11 +816,12 @@ impl Simulation {
     /// [`Simulation::max_overlap`] where it exceeds `limit` (a fraction of the smaller
     /// diameter), else `None`: the same worst fraction and sphere, found by evaluating only
     /// the contacts that a test without square roots or divisions cannot rule out (the
-    /// health check's form, about five times cheaper).
+    /// health check's form; at full size it made the check 2.6 times cheaper).
     pub fn max_overlap_beyond(&self, limit: f64) -> Option<(f64, Option<usize>)> {
         let p = &self.particles;
-        // a margin of 1e-9 of the reach keeps every contact whose rounded fraction can exceed
-        // `limit` (the rounding errors are about 1e-16 of it)
+        // a margin of 1e-9 of the reach keeps every pair whose rounded fraction can exceed
+        // `limit` (the rounding errors are about 1e-16 of it); for walls, whose distances are
+        // rounded at the scale of the coordinates, 1e-12 of those is added
         let margin = 1e-9;
         let mut worst = (0.0, None);
         for pr in &self.neighbors.pairs {
@@ -841,8 +842,12 @@ impl Simulation {
             let r = p.radius[k];
             // the rectangle's nearest point is no nearer than its plane
             let bound = r * (1.0 - 2.0 * limit) + margin * r;
+            let scale = |w: &Wall| {
+                let far = |x: [f64; 3]| x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                1e-12 * (far(*pos) + far(w.origin) + w.length_u + w.length_v)
+            };
             for w in self.walls.iter().filter(|w| w.active) {
-                if w.plane_distance(*pos).abs() < bound {
+                if w.plane_distance(*pos).abs() < bound + scale(w) {
                     let d = sub(*pos, w.closest_point(*pos));
                     let frac = (r - dot(d, d).sqrt()) / (2.0 * r);
                     if frac > worst.0 {

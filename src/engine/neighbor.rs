@@ -190,6 +190,9 @@ impl NeighborList {
             ..
         } = grid;
         found.resize_with(parts, Vec::new);
+        // the old list is no longer needed (its springs are indexed): part 0 fills its
+        // buffer, which then becomes the list without a copy
+        std::mem::swap(&mut found[0], &mut self.pairs);
         let search: Vec<_> = found
             .iter_mut()
             .enumerate()
@@ -214,8 +217,8 @@ impl NeighborList {
             list.sort_unstable_by_key(|p| ((p.i as u64) << 32) | p.j as u64);
             *out = list;
         });
-        self.pairs.clear();
-        for f in found.iter() {
+        std::mem::swap(&mut found[0], &mut self.pairs);
+        for f in &found[1..] {
             self.pairs.extend_from_slice(f);
         }
         // carry history over: the pair's spheres in the old list, the spring as the force on
@@ -335,9 +338,16 @@ pub fn spatial_order(particles: &Particles, cell: f64) -> Vec<u32> {
         (c[0] * dims[1] + c[1]) * dims[2] + c[2]
     };
     let keys: Vec<u32> = particles.position.iter().map(|&p| key(p) as u32).collect();
+    let cells = dims[0] * dims[1] * dims[2];
+    if cells > 8 * keys.len() {
+        // a dilute scene: cheaper to sort the slots than to count over the cells
+        let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+        order.sort_unstable_by_key(|&k| (keys[k as usize], k));
+        return order;
+    }
     // a counting sort by cell, stable: slots ascending within a cell, the order of
     // sorting by (cell, slot)
-    let mut start = vec![0u32; dims[0] * dims[1] * dims[2] + 1];
+    let mut start = vec![0u32; cells + 1];
     for &c in &keys {
         start[c as usize + 1] += 1;
     }
@@ -500,23 +510,26 @@ mod tests {
 
     #[test]
     fn spatial_order_sorts_slots_by_cell_then_slot() {
-        // 400 spheres in a 0.15 m box, cells of 0.02 m: the order is a permutation whose
-        // cells (x-major) never decrease and whose slots rise within a cell
+        // 400 spheres in a 0.15 m box, cells of 0.02 m (counted) and of 0.002 m (a dilute
+        // grid, sorted): the order is a permutation whose cells (x-major) never decrease and
+        // whose slots rise within a cell
         let (p, _) = random_box(0.15, 3, |k| k, |_| 0.008);
-        let cell = 0.02;
-        let order = spatial_order(&p, cell);
-        let (lo, dims) = bounds(&p.position, cell);
-        let key = |k: u32| {
-            let x = p.position[k as usize];
-            let c = [0, 1, 2].map(|a| (((x[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
-            (c[0] * dims[1] + c[1]) * dims[2] + c[2]
-        };
-        let mut seen = order.clone();
-        seen.sort_unstable();
-        assert_eq!(seen, (0..400).collect::<Vec<u32>>());
-        assert!(dims.iter().product::<usize>() > 100, "{dims:?}");
-        for w in order.windows(2) {
-            assert!((key(w[0]), w[0]) < (key(w[1]), w[1]), "{w:?}");
+        for (cell, min_cells, max_cells) in [(0.02, 100, 3200), (0.002, 3201, usize::MAX)] {
+            let order = spatial_order(&p, cell);
+            let (lo, dims) = bounds(&p.position, cell);
+            let cells = dims.iter().product::<usize>();
+            assert!((min_cells..=max_cells).contains(&cells), "{dims:?}");
+            let key = |k: u32| {
+                let x = p.position[k as usize];
+                let c = [0, 1, 2].map(|a| (((x[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
+                (c[0] * dims[1] + c[1]) * dims[2] + c[2]
+            };
+            let mut seen = order.clone();
+            seen.sort_unstable();
+            assert_eq!(seen, (0..400).collect::<Vec<u32>>());
+            for w in order.windows(2) {
+                assert!((key(w[0]), w[0]) < (key(w[1]), w[1]), "{w:?}");
+            }
         }
     }
 
@@ -554,6 +567,15 @@ mod tests {
                 let mut split = nl.clone();
                 split.rebuild_in_parts(&q, &order, &mut Grid::default(), parts);
                 assert_eq!(split, one, "{parts} parts");
+            }
+        }
+        // more parts than spheres, and no spheres, with one grid reused across part counts
+        let mut grid = Grid::default();
+        for (spheres, pairs) in [(three(), 1), (Particles::default(), 0)] {
+            for parts in [5, 1, 2] {
+                let mut few = NeighborList::new(0.002);
+                few.rebuild_in_parts(&spheres, &[], &mut grid, parts);
+                assert_eq!(few.pairs.len(), pairs, "{parts} parts");
             }
         }
     }
