@@ -361,9 +361,9 @@ fn five_hundred_spheres_settle_in_a_box() {
     assert!(max_speed < 0.01, "still moving at {max_speed} m/s");
 }
 
-/// The health check's overlap test (no square roots where it can rule a contact out) finds
-/// the same worst overlap as the full one whenever that exceeds the limit, and nothing
-/// otherwise, at limits around the worst: 300 spheres of two sizes that have fallen onto the
+/// The worst overlap is the one found by measuring every pair and every sphere against every
+/// wall (to 1e-12 of the diameter: the reference sums differently), and the health check's
+/// test at limits around it finds it exactly whenever it exceeds the limit, nothing otherwise: 300 spheres of two sizes that have fallen onto the
 /// base of a box for 0.05 s, and one sphere sunk 0.1 mm into the base (worst against a wall).
 #[test]
 fn the_health_checks_overlap_test_agrees_with_the_full_one() {
@@ -387,7 +387,35 @@ fn the_health_checks_overlap_test_agrees_with_the_full_one() {
     let mut one = Particles::default();
     one.push(7, [0.1, 0.0079, 0.05], 0.008, 2500.0);
     for s in [fallen, sim(one)] {
+        // the reference: every pair of spheres and every sphere against every wall measured
+        let p = &s.particles;
+        let dist = |a: [f64; 3], b: [f64; 3]| {
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+        };
+        let mut reference = (0.0, None);
+        for i in 0..p.len() {
+            for j in i + 1..p.len() {
+                let (ri, rj) = (p.radius[i], p.radius[j]);
+                let frac = (ri + rj - dist(p.position[i], p.position[j])) / (2.0 * ri.min(rj));
+                if frac > reference.0 {
+                    reference = (frac, Some(i));
+                }
+            }
+        }
+        for (k, &x) in p.position.iter().enumerate() {
+            for w in &s.walls {
+                let frac = (p.radius[k] - dist(x, w.closest_point(x))) / (2.0 * p.radius[k]);
+                if frac > reference.0 {
+                    reference = (frac, Some(k));
+                }
+            }
+        }
         let full = s.max_overlap();
+        assert_eq!(full.1, reference.1);
+        assert!(
+            (full.0 - reference.0).abs() <= 1e-12,
+            "{full:?} {reference:?}"
+        );
         assert!(full.0 > 1e-4, "worst overlap only {}", full.0);
         let worst = full.0;
         for limit in [

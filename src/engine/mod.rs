@@ -787,36 +787,17 @@ impl Simulation {
             .count()
     }
 
-    /// Largest sphere-sphere overlap as a fraction of the smaller diameter, and its sphere.
+    /// Largest overlap, sphere-sphere (as a fraction of the smaller diameter) or sphere-wall
+    /// (of the diameter), and its sphere; (0, None) where nothing overlaps.
     pub fn max_overlap(&self) -> (f64, Option<usize>) {
-        let p = &self.particles;
-        let mut worst = (0.0, None);
-        for pr in &self.neighbors.pairs {
-            let (i, j) = (pr.i as usize, pr.j as usize);
-            let d = sub(p.position[j], p.position[i]);
-            let overlap = p.radius[i] + p.radius[j] - dot(d, d).sqrt();
-            let frac = overlap / (2.0 * p.radius[i].min(p.radius[j]));
-            if frac > worst.0 {
-                worst = (frac, Some(i));
-            }
-        }
-        for (k, pos) in p.position.iter().enumerate() {
-            for w in self.walls.iter().filter(|w| w.active) {
-                let q = w.closest_point(*pos);
-                let d = sub(*pos, q);
-                let frac = (p.radius[k] - dot(d, d).sqrt()) / (2.0 * p.radius[k]);
-                if frac > worst.0 {
-                    worst = (frac, Some(k));
-                }
-            }
-        }
-        worst
+        // every overlap exceeds 0: the contacts that cannot are the ones left out
+        self.max_overlap_beyond(0.0).unwrap_or((0.0, None))
     }
 
-    /// [`Simulation::max_overlap`] where it exceeds `limit` (a fraction of the smaller
-    /// diameter), else `None`: the same worst fraction and sphere, found by evaluating only
-    /// the contacts that a test without square roots or divisions cannot rule out (the
-    /// health check's form; at full size it made the check 2.6 times cheaper).
+    /// The largest overlap and its sphere (see [`Simulation::max_overlap`]) where it exceeds
+    /// `limit` (a fraction of the diameter), else `None`. Only the contacts that a test
+    /// without square roots or divisions cannot rule out are measured (at full size this
+    /// made the health check 2.6 times cheaper than measuring every contact).
     pub fn max_overlap_beyond(&self, limit: f64) -> Option<(f64, Option<usize>)> {
         let p = &self.particles;
         // a margin of 1e-9 of the reach keeps every pair whose rounded fraction can exceed
@@ -1340,7 +1321,7 @@ fn split_at_cuts<'a, T>(
 
 /// Splits `v` into consecutive pieces of `lengths` (the last ones cut short at the end of
 /// `v`), without allocating.
-fn split_by_lengths<'a, T>(
+pub(crate) fn split_by_lengths<'a, T>(
     mut v: &'a mut [T],
     lengths: impl Iterator<Item = usize> + 'a,
 ) -> impl Iterator<Item = &'a mut [T]> + 'a {

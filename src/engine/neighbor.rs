@@ -155,7 +155,6 @@ impl NeighborList {
             cell,
             skin: self.skin,
         };
-        // counting sort of spheres into cells
         grid.cell_of.clear();
         grid.cell_of.extend(
             particles
@@ -163,21 +162,12 @@ impl NeighborList {
                 .iter()
                 .map(|&p| cells.flat(cells.index(p)) as u32),
         );
-        grid.cell_start.clear();
-        grid.cell_start.resize(dims[0] * dims[1] * dims[2] + 1, 0);
-        for &c in &grid.cell_of {
-            grid.cell_start[c as usize + 1] += 1;
-        }
-        for c in 0..grid.cell_start.len() - 1 {
-            grid.cell_start[c + 1] += grid.cell_start[c];
-        }
-        grid.cell_items.clear();
-        grid.cell_items.resize(n, 0);
-        let mut fill = grid.cell_start.clone();
-        for (k, &c) in grid.cell_of.iter().enumerate() {
-            grid.cell_items[fill[c as usize] as usize] = k as u32;
-            fill[c as usize] += 1;
-        }
+        sort_by_cell(
+            &grid.cell_of,
+            dims[0] * dims[1] * dims[2],
+            &mut grid.cell_start,
+            &mut grid.cell_items,
+        );
         let in_cell_order = grid.cell_of.windows(2).all(|w| w[0] <= w[1]);
         // the search, in ranges of first slots: each range's pairs sorted by (i, j) on their
         // own, the ranges in order, make the whole list sorted
@@ -248,16 +238,11 @@ impl NeighborList {
         };
         self.shear.clear();
         self.shear.resize(self.pairs.len(), [0.0; 3]);
+        // `parts` pieces (the last ones short or empty), one per member
         let per_part = self.pairs.len().div_ceil(parts);
-        let mut rest = (&self.pairs[..], &mut self.shear[..]);
-        let carry: Vec<_> = (0..parts)
-            .map(|_| {
-                let len = per_part.min(rest.0.len());
-                let (pairs, later_pairs) = rest.0.split_at(len);
-                let (shear, later_shear) = std::mem::take(&mut rest.1).split_at_mut(len);
-                rest = (later_pairs, later_shear);
-                (pairs, shear)
-            })
+        let lengths = || std::iter::repeat_n(per_part, parts);
+        let carry: Vec<_> = super::split_by_lengths(&mut self.pairs, lengths())
+            .zip(super::split_by_lengths(&mut self.shear, lengths()))
             .collect();
         super::broadcast_parts(carry, |(pairs, shear)| {
             for (p, s) in pairs.iter().zip(shear) {
@@ -333,33 +318,48 @@ pub fn check_pairs(pairs: &[Pair], n: usize) -> std::result::Result<(), String> 
 /// A permutation of slots in cell order (x-major), for memory locality.
 pub fn spatial_order(particles: &Particles, cell: f64) -> Vec<u32> {
     let (lo, dims) = bounds(&particles.position, cell);
-    let key = |p: [f64; 3]| -> usize {
-        let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
-        (c[0] * dims[1] + c[1]) * dims[2] + c[2]
+    let cells = Cells {
+        lo,
+        dims,
+        cell,
+        skin: 0.0,
     };
-    let keys: Vec<u32> = particles.position.iter().map(|&p| key(p) as u32).collect();
-    let cells = dims[0] * dims[1] * dims[2];
-    if cells > 8 * keys.len() {
+    let keys: Vec<u32> = particles
+        .position
+        .iter()
+        .map(|&p| cells.flat(cells.index(p)) as u32)
+        .collect();
+    let n_cells = dims[0] * dims[1] * dims[2];
+    let mut order = Vec::new();
+    if n_cells > 8 * keys.len() {
         // a dilute scene: cheaper to sort the slots than to count over the cells
-        let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+        order.extend(0..keys.len() as u32);
         order.sort_unstable_by_key(|&k| (keys[k as usize], k));
-        return order;
-    }
-    // a counting sort by cell, stable: slots ascending within a cell, the order of
-    // sorting by (cell, slot)
-    let mut start = vec![0u32; cells + 1];
-    for &c in &keys {
-        start[c as usize + 1] += 1;
-    }
-    for c in 1..start.len() {
-        start[c] += start[c - 1];
-    }
-    let mut order = vec![0u32; keys.len()];
-    for (k, &c) in keys.iter().enumerate() {
-        order[start[c as usize] as usize] = k as u32;
-        start[c as usize] += 1;
+    } else {
+        sort_by_cell(&keys, n_cells, &mut Vec::new(), &mut order);
     }
     order
+}
+
+/// Counting sort of the slots by their cells `cell_of` (below `cells`): `items` lists the
+/// slots of cell c at `start[c]..start[c + 1]`, ascending within a cell (the order of sorting
+/// by (cell, slot)).
+fn sort_by_cell(cell_of: &[u32], cells: usize, start: &mut Vec<u32>, items: &mut Vec<u32>) {
+    start.clear();
+    start.resize(cells + 1, 0);
+    for &c in cell_of {
+        start[c as usize + 1] += 1;
+    }
+    for c in 0..cells {
+        start[c + 1] += start[c];
+    }
+    items.clear();
+    items.resize(cell_of.len(), 0);
+    let mut fill = start.clone();
+    for (k, &c) in cell_of.iter().enumerate() {
+        items[fill[c as usize] as usize] = k as u32;
+        fill[c as usize] += 1;
+    }
 }
 
 #[cfg(test)]
