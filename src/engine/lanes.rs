@@ -46,6 +46,13 @@ pub trait Lanes:
     fn cbrt_guess(self) -> Self;
     /// True if any lane is not zero and outside the normal range [MIN_POSITIVE, MAX].
     fn any_abnormal(self) -> bool;
+    /// Writes `first + l` for each lane l whose bit is set in `bits` (as [`Lanes::gt_bits`]
+    /// gives them) to `out`, in lane order, and returns how many it wrote. It may also write
+    /// up to [`LANES`] values after those (they mean nothing).
+    ///
+    /// # Safety
+    /// `out` must be valid for writes of [`LANES`] `u32`.
+    unsafe fn push_hits(bits: u32, first: u32, out: *mut u32) -> usize;
 }
 
 /// [`crate::contact::fast_cbrt`] per lane, bit for bit (the same operations in each lane).
@@ -163,6 +170,16 @@ impl Lanes for Portable {
         self.0
             .iter()
             .any(|&x| x != 0.0 && !(f64::MIN_POSITIVE..=f64::MAX).contains(&x))
+    }
+    #[inline(always)]
+    unsafe fn push_hits(bits: u32, first: u32, out: *mut u32) -> usize {
+        let mut count = 0;
+        for l in 0..LANES {
+            // SAFETY: count <= l < LANES (the contract).
+            unsafe { *out.add(count) = first + l as u32 };
+            count += ((bits >> l) & 1) as usize;
+        }
+        count
     }
 }
 
@@ -327,7 +344,42 @@ mod avx {
             }
             any
         }
+        #[inline(always)]
+        unsafe fn push_hits(bits: u32, first: u32, out: *mut u32) -> usize {
+            let mut count = 0;
+            for r in 0..REGS {
+                let set = ((bits >> (4 * r)) & 15) as usize;
+                // SAFETY: see the module doc; count + 4 <= 4 (r + 1) <= LANES values are
+                // written (the contract).
+                unsafe {
+                    let lanes = _mm_cvtepu8_epi32(_mm_cvtsi32_si128(SET_LANES[set] as i32));
+                    let hits = _mm_add_epi32(lanes, _mm_set1_epi32((first + 4 * r as u32) as i32));
+                    _mm_storeu_si128(out.add(count) as *mut __m128i, hits);
+                }
+                count += set.count_ones() as usize;
+            }
+            count
+        }
     }
+
+    /// For each 4-bit mask, the positions of its set bits in increasing order, one per byte
+    /// from the lowest (the bytes past the count are 0).
+    const SET_LANES: [u32; 16] = {
+        let mut table = [0u32; 16];
+        let mut mask = 0;
+        while mask < 16 {
+            let (mut bit, mut count) = (0, 0);
+            while bit < 4 {
+                if mask & (1 << bit) != 0 {
+                    table[mask] |= bit << (8 * count);
+                    count += 1;
+                }
+                bit += 1;
+            }
+            mask += 1;
+        }
+        table
+    };
 
     /// contact::cbrt_guess of four lanes, with the same steps: (bits >> 11) to f64 exactly
     /// via the 2^52 trick, multiply by 1/3, round to an integer via 2^52 again, shift back,

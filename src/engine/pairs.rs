@@ -56,7 +56,9 @@ struct CrossFill {
 /// The touching pairs the scan found in a block so far (local pair indices, in pair order):
 /// `count` of them, the last ones in the ring `hits`.
 struct Found {
-    hits: [u32; HITS],
+    /// The ring, and room for [`LANES`] more that [`Lanes::push_hits`] may write past its
+    /// end (copied to its front when they count).
+    hits: [u32; HITS + LANES],
     count: usize,
 }
 
@@ -430,7 +432,7 @@ impl<'a> PairPass<'a> {
         let mut rest = out;
         // the ring is filled before it is read: made once for all the blocks
         let mut found = Found {
-            hits: [0; HITS],
+            hits: [0; HITS + LANES],
             count: 0,
         };
         for b in blocks {
@@ -635,10 +637,14 @@ unsafe fn scan<T: Lanes>(
         let reach = T::from_array(i.map(r)) + T::from_array(j.map(r));
         // d . d < reach^2, lane by lane (false for NaN)
         let bits = T::gt_bits(reach * reach, d.dot(d));
-        for l in 0..LANES {
-            hits[*count & (HITS - 1)] = first + (k0 + l) as u32;
-            *count += ((bits >> l) & 1) as usize;
+        let at = *count & (HITS - 1);
+        // SAFETY: `hits` has room for LANES values from `at` < HITS on.
+        let pushed = unsafe { T::push_hits(bits, first + k0 as u32, hits.as_mut_ptr().add(at)) };
+        if at + pushed > HITS {
+            // the ring goes on at its front
+            hits.copy_within(HITS..at + pushed, 0);
         }
+        *count += pushed;
         now |= (bits as u16) << k0;
     }
     for (k, pair) in pairs.iter().enumerate().skip(whole) {
