@@ -572,3 +572,36 @@ fn spheres_leaving_the_keep_region_are_removed_at_the_step_they_cross_it() {
         );
     }
 }
+
+/// A sphere moved by hand between two runs, by less than half the skin (so the list is not
+/// rebuilt), into contact with another: the next step sees the contact at its new centre.
+/// After one step from rest, each sphere has v = dt/2 k_n overlap / m (the second half kick
+/// of the force; the first used the old, zero force); within 1e-9 relative.
+#[test]
+fn centres_changed_between_runs_are_the_ones_the_next_step_sees() {
+    let c = table(0.9, [0.3; 3]);
+    let k_n = c.get(PairKind::SphereSphere).normal_stiffness;
+    let dt = 2e-6;
+    let mut particles = Particles::default();
+    let gap = 1e-4;
+    particles.push(0, [0.05, 0.05, 0.05], RADIUS, DENSITY);
+    particles.push(1, [0.05 + 2.0 * RADIUS + gap, 0.05, 0.05], RADIUS, DENSITY);
+    let mass = particles.mass(0);
+    let mut sim = Simulation::new(particles, Vec::new(), c, settings(dt, [0.0; 3])).unwrap();
+    sim.run_steps(10).unwrap();
+    assert_eq!(sim.particles.velocity[1], [0.0; 3], "moved before touching");
+    let rebuilds = sim.neighbors().rebuilds;
+    let overlap = 2e-4;
+    let slot = sim.particles.id.iter().position(|&id| id == 1).unwrap();
+    sim.particles.position[slot][0] -= gap + overlap;
+    sim.run_steps(1).unwrap();
+    assert_eq!(sim.neighbors().rebuilds, rebuilds, "the list was rebuilt");
+    let expected = 0.5 * dt * k_n * overlap / mass;
+    let v = sim.particles.velocity[slot][0];
+    assert!(
+        (v / expected - 1.0).abs() < 1e-9,
+        "moved sphere's velocity {v} m/s, expected {expected}"
+    );
+    let other = sim.particles.velocity[1 - slot][0];
+    assert!((other / -expected - 1.0).abs() < 1e-9, "other {other} m/s");
+}

@@ -53,6 +53,11 @@ pub trait Lanes:
     /// # Safety
     /// `out` must be valid for writes of [`LANES`] `u32`.
     unsafe fn push_hits(bits: u32, first: u32, out: *mut u32) -> usize;
+    /// Lane l of output k holds `rows[l][k]`.
+    ///
+    /// # Safety
+    /// Each pointer must be valid for a read of four `f64`.
+    unsafe fn gather_rows(rows: [*const [f64; 4]; LANES]) -> [Self; 4];
 }
 
 /// [`crate::contact::fast_cbrt`] per lane, bit for bit (the same operations in each lane).
@@ -180,6 +185,12 @@ impl Lanes for Portable {
             count += ((bits >> l) & 1) as usize;
         }
         count
+    }
+    #[inline(always)]
+    unsafe fn gather_rows(rows: [*const [f64; 4]; LANES]) -> [Self; 4] {
+        // SAFETY: the contract.
+        let rows = rows.map(|r| unsafe { *r });
+        std::array::from_fn(|k| Portable(std::array::from_fn(|l| rows[l][k])))
     }
 }
 
@@ -359,6 +370,25 @@ mod avx {
                 count += set.count_ones() as usize;
             }
             count
+        }
+        #[inline(always)]
+        unsafe fn gather_rows(rows: [*const [f64; 4]; LANES]) -> [Self; 4] {
+            let mut out = [Avx::splat(0.0); 4];
+            for r in 0..REGS {
+                // SAFETY: see the module doc and the contract.
+                unsafe {
+                    let row = |l: usize| _mm256_loadu_pd(rows[4 * r + l] as *const f64);
+                    let (a, b, c, d) = (row(0), row(1), row(2), row(3));
+                    // [x0 x1 z0 z1], [y0 y1 w0 w1], [x2 x3 z2 z3], [y2 y3 w2 w3]
+                    let (ab_lo, ab_hi) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
+                    let (cd_lo, cd_hi) = (_mm256_unpacklo_pd(c, d), _mm256_unpackhi_pd(c, d));
+                    out[0].0[r] = _mm256_permute2f128_pd::<0x20>(ab_lo, cd_lo);
+                    out[1].0[r] = _mm256_permute2f128_pd::<0x20>(ab_hi, cd_hi);
+                    out[2].0[r] = _mm256_permute2f128_pd::<0x31>(ab_lo, cd_lo);
+                    out[3].0[r] = _mm256_permute2f128_pd::<0x31>(ab_hi, cd_hi);
+                }
+            }
+            out
         }
     }
 

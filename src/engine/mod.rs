@@ -178,6 +178,11 @@ pub struct Simulation {
     sum_force: Vec<[f64; 3]>,
     #[serde(skip)]
     sum_torque: Vec<[f64; 3]>,
+    /// Centre and radius of every slot, [x, y, z, r] (m): the pair pass loads both with one
+    /// read. Written with the centres by the drift, and made anew after a rebuild and after
+    /// a drift of its own (which every run starts with).
+    #[serde(skip)]
+    records: Vec<[f64; 4]>,
     /// Per slot, bit w set when wall w may touch the sphere before the next rebuild.
     #[serde(skip)]
     near_walls: Vec<u64>,
@@ -245,6 +250,7 @@ impl Simulation {
             planes: Vec::new(),
             sum_force: Vec::new(),
             sum_torque: Vec::new(),
+            records: Vec::new(),
             near_walls: Vec::new(),
             near_for: None,
             mass: Vec::new(),
@@ -354,6 +360,8 @@ impl Simulation {
         if !self.drifted {
             let clock = std::time::Instant::now();
             self.kick_drift();
+            // also after any change made to the particles between two runs
+            self.refresh_records();
             self.timings.drift += clock.elapsed().as_secs_f64();
         }
         for w in &mut self.walls {
@@ -373,6 +381,11 @@ impl Simulation {
             self.check_health()?;
         }
         Ok(())
+    }
+
+    /// Makes [`Simulation::records`] anew from the centres and radii.
+    fn refresh_records(&mut self) {
+        self.particles.centres_and_radii(&mut self.records);
     }
 
     /// Removes spheres outside the keep region, sorts the rest in cell order, rebuilds the list.
@@ -426,6 +439,7 @@ impl Simulation {
         self.keep_test = (from, keep);
         self.rebuild_due = false;
         self.near_for = None;
+        self.refresh_records();
     }
 
     /// The first slot the drift must test against the keep region (0 unless the last rebuild
@@ -589,10 +603,9 @@ impl Simulation {
         // the sphere arrays are given to each part of the pass (see `PairPass::with_spheres`)
         let pass = pairs::PairPass {
             base: 0,
-            position: &[],
+            spheres: &[],
             velocity: &[],
             spin: &[],
-            radius,
             mass: &self.mass,
             gravity: self.settings.gravity,
             pairs: &nl.pairs,
@@ -610,6 +623,7 @@ impl Simulation {
         };
         let gather = GatherArrays {
             position,
+            records: &mut self.records,
             velocity,
             spin,
             force,
@@ -626,7 +640,7 @@ impl Simulation {
             self.timings.gather += clock.elapsed().as_secs_f64() - pairs_seconds;
             due
         } else {
-            pass.with_spheres(0, gather.position, gather.velocity, gather.spin)
+            pass.with_spheres(0, gather.records, gather.velocity, gather.spin)
                 .run(sums, block_cuts);
             self.timings.pairs += clock.elapsed().as_secs_f64();
             let clock = std::time::Instant::now();
@@ -944,6 +958,9 @@ pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
 /// sphere).
 struct GatherArrays<'s> {
     position: &'s mut [[f64; 3]],
+    /// Centres and radii as [x, y, z, r] (see `Simulation::records`), written with the
+    /// centres.
+    records: &'s mut [[f64; 4]],
     velocity: &'s mut [[f64; 3]],
     spin: &'s mut [[f64; 3]],
     force: &'s mut [[f64; 3]],
@@ -980,19 +997,23 @@ impl<'s> GatherArrays<'s> {
         n_walls: usize,
     ) -> impl Iterator<Item = GatherArrays<'s>> + 's {
         split_at_cuts(self.position, cuts, 1)
+            .zip(split_at_cuts(self.records, cuts, 1))
             .zip(split_at_cuts(self.velocity, cuts, 1))
             .zip(split_at_cuts(self.spin, cuts, 1))
             .zip(split_at_cuts(self.force, cuts, 1))
             .zip(split_at_cuts(self.torque, cuts, 1))
             .zip(split_at_cuts(self.wall_shear, cuts, n_walls))
             .map(
-                |(((((position, velocity), spin), force), torque), wall_shear)| GatherArrays {
-                    position,
-                    velocity,
-                    spin,
-                    force,
-                    torque,
-                    wall_shear,
+                |((((((position, records), velocity), spin), force), torque), wall_shear)| {
+                    GatherArrays {
+                        position,
+                        records,
+                        velocity,
+                        spin,
+                        force,
+                        torque,
+                        wall_shear,
+                    }
                 },
             )
     }
@@ -1009,6 +1030,7 @@ struct FusedPart<'s> {
 /// and [`GatherPart`]).
 struct SharedGather<'s> {
     position: team::Shared<'s, [f64; 3]>,
+    records: team::Shared<'s, [f64; 4]>,
     velocity: team::Shared<'s, [f64; 3]>,
     spin: team::Shared<'s, [f64; 3]>,
     force: team::Shared<'s, [f64; 3]>,
@@ -1037,6 +1059,7 @@ impl SharedGather<'_> {
         unsafe {
             GatherArrays {
                 position: self.position.piece_mut(slots.clone()),
+                records: self.records.piece_mut(slots.clone()),
                 velocity: self.velocity.piece_mut(slots.clone()),
                 spin: self.spin.piece_mut(slots.clone()),
                 force: self.force.piece_mut(slots.clone()),
@@ -1148,6 +1171,7 @@ fn fused_pass(
     let cross_len = team::Shared::new(cross_len);
     let arrays = SharedGather {
         position: team::Shared::new(gather.position),
+        records: team::Shared::new(gather.records),
         velocity: team::Shared::new(gather.velocity),
         spin: team::Shared::new(gather.spin),
         force: team::Shared::new(gather.force),
@@ -1158,7 +1182,7 @@ fn fused_pass(
         n_walls,
     };
     let SharedGather {
-        position,
+        records,
         velocity,
         spin,
         sum_force,
@@ -1221,7 +1245,7 @@ fn fused_pass(
             // SAFETY: as said above, no thread writes `reads` while these pieces live.
             let (x, v, w) = unsafe {
                 (
-                    position.piece(reads.clone()),
+                    records.piece(reads.clone()),
                     velocity.piece(reads.clone()),
                     spin.piece(reads),
                 )
@@ -1682,6 +1706,7 @@ impl Gather<'_> {
                 p.force,
                 p.torque,
                 p.position,
+                p.records,
                 p.velocity,
                 p.spin,
             );
@@ -1718,6 +1743,7 @@ impl Gather<'_> {
             spheres:
                 GatherArrays {
                     position,
+                    records,
                     velocity,
                     spin,
                     force,
@@ -1797,6 +1823,7 @@ impl Gather<'_> {
                 &force[a..b],
                 &torque[a..b],
                 &mut position[a..b],
+                &mut records[a..b],
                 &mut velocity[a..b],
                 &mut spin[a..b],
             );
@@ -1807,8 +1834,9 @@ impl Gather<'_> {
     }
 
     /// Second half kick of the spheres from slot `first` on with their completed sums (N,
-    /// N m), then, if this pass does it, the next step's kick and drift; true if that drift
-    /// made a rebuild due. One flat loop over the spheres.
+    /// N m), then, if this pass does it, the next step's kick and drift (centres written to
+    /// `position` and `records`); true if that drift made a rebuild due. One flat loop over
+    /// the spheres.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn kick_all(
@@ -1819,10 +1847,13 @@ impl Gather<'_> {
         force: &[[f64; 3]],
         torque: &[[f64; 3]],
         position: &mut [[f64; 3]],
+        records: &mut [[f64; 4]],
         velocity: &mut [[f64; 3]],
         spin: &mut [[f64; 3]],
     ) -> bool {
         let n = sum_force.len();
+        let records = &mut records[..n];
+        let radius = &self.radius[first..first + n];
         let (sum_torque, force, torque) = (&sum_torque[..n], &force[..n], &torque[..n]);
         let (position, velocity, spin) = (&mut position[..n], &mut velocity[..n], &mut spin[..n]);
         let inv_mass = &self.inv_mass[first..first + n];
@@ -1837,6 +1868,7 @@ impl Gather<'_> {
             if let Some(next) = &self.next {
                 let (x, v, w) = (&mut position[k], &mut velocity[k], &mut spin[k]);
                 next.sphere(x, v, w, f, t, inv_mass[k], inv_inertia[k]);
+                records[k] = [x[0], x[1], x[2], radius[k]];
                 due |= next.rebuild_due(first + k, *x);
             }
         }

@@ -262,17 +262,16 @@ impl Layout {
 
 /// Read-only inputs of the pair pass.
 pub struct PairPass<'a> {
-    /// Slot of the first entry of `position`, `velocity` and `spin` (0 when they hold every
+    /// Slot of the first entry of `spheres`, `velocity` and `spin` (0 when they hold every
     /// sphere; a part of the pass may be given only the slots it reads).
     pub base: usize,
-    /// Sphere centres (m), from slot `base` on.
-    pub position: &'a [[f64; 3]],
+    /// Centres and radii as [x, y, z, r] (m), from slot `base` on: the scan and the batches
+    /// load both with one read.
+    pub spheres: &'a [[f64; 4]],
     /// Predicted end-of-step velocities (m/s), from slot `base` on.
     pub velocity: &'a [[f64; 3]],
     /// Predicted end-of-step spins (rad/s), from slot `base` on.
     pub spin: &'a [[f64; 3]],
-    /// Radii (m).
-    pub radius: &'a [f64],
     /// Masses (kg).
     pub mass: &'a [f64],
     /// Gravity (m/s^2); m g starts each sphere's force sum.
@@ -369,12 +368,12 @@ impl<'a> PairPass<'a> {
         });
     }
 
-    /// This pass with the centres, velocities and spins `position`, `velocity` and `spin` of
-    /// the slots from `base` on.
+    /// This pass with the centres and radii `spheres` ([x, y, z, r]), velocities `velocity`
+    /// and spins `spin` of the slots from `base` on.
     pub fn with_spheres<'b>(
         &self,
         base: usize,
-        position: &'b [[f64; 3]],
+        spheres: &'b [[f64; 4]],
         velocity: &'b [[f64; 3]],
         spin: &'b [[f64; 3]],
     ) -> PairPass<'b>
@@ -383,7 +382,7 @@ impl<'a> PairPass<'a> {
     {
         PairPass {
             base,
-            position,
+            spheres,
             velocity,
             spin,
             ..*self
@@ -398,13 +397,12 @@ impl<'a> PairPass<'a> {
         let slots_below = self.layout.slots_below();
         let own = (blocks.end * BLOCK).min(slots_below);
         let reads = self.layout.reach_before(blocks.end).max(own);
-        let given = self.base..self.base + self.position.len();
+        let given = self.base..self.base + self.spheres.len();
         assert!(
             given.start <= first
                 && reads <= given.end
                 && self.velocity.len() == given.len()
-                && self.spin.len() == given.len()
-                && slots_below <= self.radius.len(),
+                && self.spin.len() == given.len(),
             "pairs of blocks {blocks:?} read sphere slots {first}..{reads}, given {given:?}"
         );
         let spheres = own.saturating_sub(first);
@@ -484,8 +482,7 @@ impl<'a> PairPass<'a> {
                     &pairs[first..end],
                     first as u32,
                     self.base,
-                    self.position,
-                    self.radius,
+                    self.spheres,
                     &mut out.shear[first..end],
                     found,
                     &mut out.masks[first / SCAN],
@@ -540,21 +537,23 @@ impl<'a> PairPass<'a> {
                 std::array::from_fn(|l| unsafe { *pairs.get_unchecked(k[l]) });
             let i: [usize; LANES] = pair.map(|p| p.i as usize);
             let j: [usize; LANES] = pair.map(|p| p.j as usize);
-            let load = |v: &[f64], slot: usize| unsafe { *v.get_unchecked(slot) };
             let at = |v: &[[f64; 3]], slots: &[usize; LANES]| {
                 V3::<T>::gather(slots.map(|s| unsafe { *v.get_unchecked(s) }))
             };
             let base = self.base;
             let (wi, wj) = (i.map(|s| s - base), j.map(|s| s - base));
+            let row = |s: usize| unsafe { self.spheres.as_ptr().add(s - base) };
+            let [xi, yi, zi, ri] = unsafe { T::gather_rows(i.map(row)) };
+            let [xj, yj, zj, rj] = unsafe { T::gather_rows(j.map(row)) };
             let input = Batch {
-                position_i: at(self.position, &wi),
-                position_j: at(self.position, &wj),
+                position_i: V3([xi, yi, zi]),
+                position_j: V3([xj, yj, zj]),
                 velocity_i: at(self.velocity, &wi),
                 velocity_j: at(self.velocity, &wj),
                 spin_i: at(self.spin, &wi),
                 spin_j: at(self.spin, &wj),
-                radius_i: T::from_array(i.map(|s| load(self.radius, s))),
-                radius_j: T::from_array(j.map(|s| load(self.radius, s))),
+                radius_i: ri,
+                radius_j: rj,
                 shear: at(out.shear, &k),
             };
             let result = kernel(&input, self.params, self.dt, true);
@@ -601,20 +600,18 @@ impl<'a> PairPass<'a> {
 /// place, which only a touching one keeps); zeroes the spring of each pair that touched in
 /// the last pass (bit set in `mask`) and no longer does, and sets `mask` to this pass's.
 ///
-/// `position` holds the centres from slot `base` on.
+/// `spheres` holds the centres and radii ([x, y, z, r]) from slot `base` on.
 ///
 /// # Safety
-/// Every sphere index of `pairs` must be in `base..base + position.len()` and below
-/// `radius.len()` (checked once per pass by [`PairPass::check_bounds`]): the loop reads them
-/// unchecked.
+/// Every sphere index of `pairs` must be in `base..base + spheres.len()` (checked once per
+/// pass by [`PairPass::check_bounds`]): the loop reads them unchecked.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn scan<T: Lanes>(
     pairs: &[Pair],
     first: u32,
     base: usize,
-    position: &[[f64; 3]],
-    radius: &[f64],
+    spheres: &[[f64; 4]],
     shear: &mut [[f64; 3]],
     found: &mut Found,
     mask: &mut u16,
@@ -631,10 +628,11 @@ unsafe fn scan<T: Lanes>(
         let i: [usize; LANES] = std::array::from_fn(|l| group[l].i as usize);
         let j: [usize; LANES] = std::array::from_fn(|l| group[l].j as usize);
         // SAFETY: see the function's contract.
-        let at = |s: usize| unsafe { *position.get_unchecked(s - base) };
-        let r = |s: usize| unsafe { *radius.get_unchecked(s) };
-        let d = V3::<T>::gather(j.map(at)) - V3::<T>::gather(i.map(at));
-        let reach = T::from_array(i.map(r)) + T::from_array(j.map(r));
+        let row = |s: usize| unsafe { spheres.as_ptr().add(s - base) };
+        let [xi, yi, zi, ri] = unsafe { T::gather_rows(i.map(row)) };
+        let [xj, yj, zj, rj] = unsafe { T::gather_rows(j.map(row)) };
+        let d = V3([xj - xi, yj - yi, zj - zi]);
+        let reach = ri + rj;
         // d . d < reach^2, lane by lane (false for NaN)
         let bits = T::gt_bits(reach * reach, d.dot(d));
         let at = *count & (HITS - 1);
@@ -649,14 +647,12 @@ unsafe fn scan<T: Lanes>(
     }
     for (k, pair) in pairs.iter().enumerate().skip(whole) {
         let (i, j) = (pair.i as usize, pair.j as usize);
-        debug_assert!(i >= base && j >= base && j - base < position.len() && j < radius.len());
+        debug_assert!(i >= base && j >= base && j - base < spheres.len());
         // SAFETY: see the function's contract.
-        let (xi, xj, ri, rj) = unsafe {
+        let ([xi @ .., ri], [xj @ .., rj]) = unsafe {
             (
-                *position.get_unchecked(i - base),
-                *position.get_unchecked(j - base),
-                *radius.get_unchecked(i),
-                *radius.get_unchecked(j),
+                *spheres.get_unchecked(i - base),
+                *spheres.get_unchecked(j - base),
             )
         };
         let d = sub(xj, xi);
@@ -1056,7 +1052,9 @@ mod tests {
         let p = params(true);
         let mass: Vec<f64> = (0..n).map(|k| particles.mass(k)).collect();
         let gravity = [0.0, -9.81, 0.0];
-        let pass = pass_over(&particles, &nl, &layout, &p, &mass, gravity);
+        let mut spheres = Vec::new();
+        particles.centres_and_radii(&mut spheres);
+        let pass = pass_over(&particles, &spheres, &nl, &layout, &p, &mass, gravity);
         // reference: every pair in order, straight into per-sphere totals
         let mut want_f: Vec<[f64; 3]> = mass.iter().map(|&m| gravity_force(gravity, m)).collect();
         let mut want_t = vec![[0.0; 3]; n];
@@ -1146,6 +1144,7 @@ mod tests {
     /// constants `p`, masses `mass` (kg) and `gravity` (m/s^2), all slots given, dt = 2 us.
     fn pass_over<'a>(
         particles: &'a Particles,
+        spheres: &'a [[f64; 4]],
         nl: &'a NeighborList,
         layout: &'a Layout,
         p: &'a PairParams,
@@ -1154,10 +1153,9 @@ mod tests {
     ) -> PairPass<'a> {
         PairPass {
             base: 0,
-            position: &particles.position,
+            spheres,
             velocity: &particles.velocity,
             spin: &particles.spin,
-            radius: &particles.radius,
             mass,
             gravity,
             pairs: &nl.pairs,
@@ -1216,7 +1214,17 @@ mod tests {
         }
         let (particles, nl, layout, p, mass) = lattice_setup();
         let n = particles.len();
-        let pass = pass_over(&particles, &nl, &layout, &p, &mass, [0.0, -9.81, 0.0]);
+        let mut spheres = Vec::new();
+        particles.centres_and_radii(&mut spheres);
+        let pass = pass_over(
+            &particles,
+            &spheres,
+            &nl,
+            &layout,
+            &p,
+            &mass,
+            [0.0, -9.81, 0.0],
+        );
         let run = |simd: bool| {
             let mut out = Outputs::new(&layout, &nl.shear, n);
             let blocks = 0..layout.blocks();
@@ -1237,7 +1245,17 @@ mod tests {
     fn parts_given_only_the_slots_they_read_compute_what_the_whole_pass_does() {
         let (particles, nl, layout, p, mass) = lattice_setup();
         let n = particles.len();
-        let pass = pass_over(&particles, &nl, &layout, &p, &mass, [0.0, -9.81, 0.0]);
+        let mut spheres = Vec::new();
+        particles.centres_and_radii(&mut spheres);
+        let pass = pass_over(
+            &particles,
+            &spheres,
+            &nl,
+            &layout,
+            &p,
+            &mass,
+            [0.0, -9.81, 0.0],
+        );
         // one part per block: each reads slots of the next block
         let cuts: Vec<usize> = (0..=layout.blocks()).collect();
         let mut whole = Outputs::new(&layout, &nl.shear, n);
@@ -1252,7 +1270,7 @@ mod tests {
                 w[0]
             );
             let (x, v, s) = (
-                &particles.position[reads.clone()],
+                &spheres[reads.clone()],
                 &particles.velocity[reads.clone()],
                 &particles.spin[reads.clone()],
             );
@@ -1314,7 +1332,9 @@ mod tests {
             let mut cross = vec![Cross::default(); layout.cross_count()];
             let mut cross_len = vec![[0; 2]; layout.blocks()];
             let (mut force, mut torque) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
-            let run = pass_over(particles, &nl, &layout, &p, &mass, [0.0; 3]);
+            let mut spheres = Vec::new();
+            particles.centres_and_radii(&mut spheres);
+            let run = pass_over(particles, &spheres, &nl, &layout, &p, &mass, [0.0; 3]);
             let out = PairSums {
                 shear,
                 cross: &mut cross,

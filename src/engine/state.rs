@@ -40,6 +40,18 @@ impl Particles {
         self.id.is_empty()
     }
 
+    /// Centre and radius of every sphere as [x, y, z, r] (m), written into `out` (the form
+    /// the pair pass reads; no allocation once `out` has room).
+    pub fn centres_and_radii(&self, out: &mut Vec<[f64; 4]>) {
+        out.clear();
+        out.extend(
+            self.position
+                .iter()
+                .zip(&self.radius)
+                .map(|(x, &r)| [x[0], x[1], x[2], r]),
+        );
+    }
+
     /// Adds a sphere at rest with the given id, centre (m), radius (m) and density (kg/m^3).
     pub fn push(&mut self, id: u32, position: [f64; 3], radius: f64, density: f64) {
         let mass = density * 4.0 / 3.0 * PI * radius.powi(3);
