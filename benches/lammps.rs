@@ -287,6 +287,7 @@ fn main() {
             sim.removed.len()
         );
         println!("wall seconds per simulated second: {:.1}", secs / sim.time);
+        println!("{}", sim.timings);
         if let Some(mb) = peak_rss_mb() {
             println!("peak resident memory (VmHWM): {mb:.1} MB");
         }
