@@ -58,6 +58,20 @@ pub trait Lanes:
     /// # Safety
     /// Each pointer must be valid for a read of four `f64`.
     unsafe fn gather_rows(rows: [*const [f64; 4]; LANES]) -> [Self; 4];
+    /// The [`LANES`] `f64` from `p` on.
+    ///
+    /// # Safety
+    /// `p` must be valid for reads of [`LANES`] `f64`.
+    unsafe fn load(p: *const f64) -> Self;
+    /// Writes the lanes to the [`LANES`] `f64` from `p` on.
+    ///
+    /// # Safety
+    /// `p` must be valid for writes of [`LANES`] `f64`.
+    unsafe fn store(self, p: *mut f64);
+    /// Each lane three times in a row, over three values: lane l of output k is lane
+    /// (k [`LANES`] + l) / 3 (a per-sphere factor spread over the x, y, z of [`LANES`]
+    /// spheres' vectors stored one after the other).
+    fn spread3(self) -> [Self; 3];
 }
 
 /// [`crate::contact::fast_cbrt`] per lane, bit for bit (the same operations in each lane).
@@ -191,6 +205,22 @@ impl Lanes for Portable {
         // SAFETY: the contract.
         let rows = rows.map(|r| unsafe { *r });
         std::array::from_fn(|k| Portable(std::array::from_fn(|l| rows[l][k])))
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f64) -> Self {
+        // SAFETY: the contract.
+        Portable(std::array::from_fn(|l| unsafe { *p.add(l) }))
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f64) {
+        for l in 0..LANES {
+            // SAFETY: the contract.
+            unsafe { *p.add(l) = self.0[l] };
+        }
+    }
+    #[inline(always)]
+    fn spread3(self) -> [Self; 3] {
+        std::array::from_fn(|k| Portable(std::array::from_fn(|l| self.0[(k * LANES + l) / 3])))
     }
 }
 
@@ -390,6 +420,37 @@ mod avx {
             }
             out
         }
+        #[inline(always)]
+        unsafe fn load(p: *const f64) -> Self {
+            // SAFETY: see the module doc and the contract.
+            unsafe { Avx(std::array::from_fn(|r| _mm256_loadu_pd(p.add(4 * r)))) }
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f64) {
+            for r in 0..REGS {
+                // SAFETY: see the module doc and the contract.
+                unsafe { _mm256_storeu_pd(p.add(4 * r), self.0[r]) };
+            }
+        }
+        #[inline(always)]
+        fn spread3(self) -> [Self; 3] {
+            if REGS != 1 {
+                let a = self.to_array();
+                return std::array::from_fn(|k| {
+                    Avx::from_array(std::array::from_fn(|l| a[(k * LANES + l) / 3]))
+                });
+            }
+            let x = self.0[0];
+            // SAFETY: see the module doc.
+            unsafe {
+                [
+                    // lanes 0 0 0 1, 1 1 2 2, 2 3 3 3
+                    Avx([_mm256_permute4x64_pd::<0b01_00_00_00>(x); REGS]),
+                    Avx([_mm256_permute4x64_pd::<0b10_10_01_01>(x); REGS]),
+                    Avx([_mm256_permute4x64_pd::<0b11_11_11_10>(x); REGS]),
+                ]
+            }
+        }
     }
 
     /// For each 4-bit mask, the positions of its set bits in increasing order, one per byte
@@ -529,5 +590,73 @@ impl<T: Lanes> V3<T> {
         V3(std::array::from_fn(|k| {
             T::where_ne(a, b, yes.0[k], no.0[k])
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The data movements of a [`Lanes`] type against their definitions: `push_hits` for
+    /// every mask, `gather_rows`, `load`/`store` and `spread3`.
+    fn check_moves<T: Lanes>() {
+        for bits in 0..1u32 << LANES {
+            let mut out = [u32::MAX; 2 * LANES];
+            // SAFETY: `out` has room for LANES values.
+            let count = unsafe { T::push_hits(bits, 100, out.as_mut_ptr()) };
+            let want: Vec<u32> = (0..LANES as u32)
+                .filter(|l| bits >> l & 1 == 1)
+                .map(|l| 100 + l)
+                .collect();
+            assert_eq!(&out[..count], &want[..], "mask {bits:b}");
+            assert!(
+                out[LANES..].iter().all(|&x| x == u32::MAX),
+                "wrote past LANES"
+            );
+        }
+        let rows: Vec<[f64; 4]> = (0..LANES)
+            .map(|l| std::array::from_fn(|k| (10 * l + k) as f64))
+            .collect();
+        // SAFETY: each pointer is to a row of four.
+        let cols = unsafe { T::gather_rows(std::array::from_fn(|l| &rows[l] as *const _)) };
+        for (k, col) in cols.iter().enumerate() {
+            let want: [f64; LANES] = std::array::from_fn(|l| rows[l][k]);
+            assert_eq!(col.to_array(), want, "component {k}");
+        }
+        let values: Vec<f64> = (0..LANES + 1).map(|k| k as f64 * 0.5 - 1.0).collect();
+        // SAFETY: `values` holds LANES + 1 values.
+        let loaded = unsafe { T::load(values[1..].as_ptr()) };
+        assert_eq!(&loaded.to_array()[..], &values[1..]);
+        let mut stored = [7.0; LANES + 2];
+        // SAFETY: as above.
+        unsafe { loaded.store(stored[1..].as_mut_ptr()) };
+        assert_eq!((stored[0], stored[LANES + 1]), (7.0, 7.0), "stored outside");
+        assert_eq!(&stored[1..=LANES], &values[1..]);
+        let spread = loaded.spread3();
+        for k in 0..3 {
+            let want: [f64; LANES] = std::array::from_fn(|l| values[1 + (k * LANES + l) / 3]);
+            assert_eq!(spread[k].to_array(), want, "spread part {k}");
+        }
+    }
+
+    #[test]
+    fn portable_lanes_move_data_as_documented() {
+        check_moves::<Portable>();
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    unsafe fn check_avx() {
+        check_moves::<Avx>();
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx_lanes_move_data_as_documented() {
+        if !crate::engine::pairs::simd_available() {
+            return;
+        }
+        // SAFETY: the CPU has AVX2, POPCNT and BMI1.
+        unsafe { check_avx() };
     }
 }

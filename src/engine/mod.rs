@@ -1699,7 +1699,7 @@ impl Gather<'_> {
         if self.planes.len() > 64 {
             self.walls_scalar(&mut part);
             let (p, s) = (part.spheres, part.first);
-            return self.kick_all(
+            return self.kick_all::<lanes::Portable>(
                 s,
                 part.sum_force,
                 part.sum_torque,
@@ -1816,7 +1816,7 @@ impl Gather<'_> {
                 work.hit(self, first + k);
             }
             let (a, b) = (start, end);
-            due |= self.kick_all(
+            due |= self.kick_all::<T>(
                 first + a,
                 &sum_force[a..b],
                 &sum_torque[a..b],
@@ -1835,11 +1835,16 @@ impl Gather<'_> {
 
     /// Second half kick of the spheres from slot `first` on with their completed sums (N,
     /// N m), then, if this pass does it, the next step's kick and drift (centres written to
-    /// `position` and `records`); true if that drift made a rebuild due. One flat loop over
-    /// the spheres.
+    /// `position` and `records`); true if that drift made a rebuild due.
+    ///
+    /// [`lanes::LANES`] spheres at a time, their vectors' components one after the other in
+    /// `T` lanes (each sphere's factors spread over its three components, see
+    /// [`lanes::Lanes::spread3`]); then, sphere by sphere, the records and the rebuild test.
+    /// The same operations per component as [`DriftSettings::sphere`] and the kick of
+    /// [`Drift::chunk`], so the same bits.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn kick_all(
+    fn kick_all<T: lanes::Lanes>(
         &self,
         first: usize,
         sum_force: &[[f64; 3]],
@@ -1851,16 +1856,70 @@ impl Gather<'_> {
         velocity: &mut [[f64; 3]],
         spin: &mut [[f64; 3]],
     ) -> bool {
+        use lanes::LANES;
         let n = sum_force.len();
-        let records = &mut records[..n];
-        let radius = &self.radius[first..first + n];
         let (sum_torque, force, torque) = (&sum_torque[..n], &force[..n], &torque[..n]);
         let (position, velocity, spin) = (&mut position[..n], &mut velocity[..n], &mut spin[..n]);
+        let records = &mut records[..n];
+        let radius = &self.radius[first..first + n];
         let inv_mass = &self.inv_mass[first..first + n];
         let inv_inertia = &self.inv_inertia[first..first + n];
         let half = self.half;
+        let grouped = n / LANES * LANES;
+        let flat = |v: &[[f64; 3]]| v.as_ptr() as *const f64;
+        let flat_mut = |v: &mut [[f64; 3]]| v.as_mut_ptr() as *mut f64;
+        let (sf, st, f_old, t_old) = (flat(sum_force), flat(sum_torque), flat(force), flat(torque));
+        let (x, v, w) = (flat_mut(position), flat_mut(velocity), flat_mut(spin));
+        let splat = T::splat;
+        for k in (0..grouped).step_by(LANES) {
+            // SAFETY: spheres k..k + LANES are within every array (k + LANES <= n): their
+            // components are the f64 3k..3(k + LANES), LANES at a time.
+            unsafe {
+                let (im, ii) = (
+                    T::load(inv_mass.as_ptr().add(k)),
+                    T::load(inv_inertia.as_ptr().add(k)),
+                );
+                let (kick_m, kick_i) = ((splat(half) * im).spread3(), (splat(half) * ii).spread3());
+                let next = self.next.as_ref().map(|next| {
+                    (
+                        (splat(next.half) * im).spread3(),
+                        (splat(next.half) * ii).spread3(),
+                        next.dt,
+                    )
+                });
+                for c in 0..3 {
+                    let at = 3 * k + c * LANES;
+                    let f = T::load(sf.add(at));
+                    // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
+                    let vel = T::load(v.add(at)) + (f - T::load(f_old.add(at))) * kick_m[c];
+                    let t = T::load(st.add(at));
+                    let spn = T::load(w.add(at)) + (t - T::load(t_old.add(at))) * kick_i[c];
+                    match &next {
+                        Some((m, i, dt)) => {
+                            // the next step's kick and drift (`DriftSettings::sphere`)
+                            let kick = f * m[c];
+                            let centre = T::load(x.add(at)) + (vel + kick) * splat(*dt);
+                            centre.store(x.add(at));
+                            (vel + kick * splat(2.0)).store(v.add(at));
+                            (spn + (t * i[c]) * splat(2.0)).store(w.add(at));
+                        }
+                        None => {
+                            vel.store(v.add(at));
+                            spn.store(w.add(at));
+                        }
+                    }
+                }
+            }
+        }
         let mut due = false;
-        for k in 0..n {
+        if let Some(next) = &self.next {
+            for k in 0..grouped {
+                let c = position[k];
+                records[k] = [c[0], c[1], c[2], radius[k]];
+                due |= next.rebuild_due(first + k, c);
+            }
+        }
+        for k in grouped..n {
             let (f, t) = (sum_force[k], sum_torque[k]);
             // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
             velocity[k] = add(velocity[k], scale(sub(f, force[k]), half * inv_mass[k]));
