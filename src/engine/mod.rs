@@ -1077,11 +1077,19 @@ impl SharedGather<'_> {
     }
 }
 
-/// Slots per chunk that a member of [`fused_pass`] claims of its own gather (measured on 2
+/// Slots per chunk that a member of [`fused_pass`] claims of its own gather, after a first
+/// claim of all but its last [`STEAL_TAIL`] slots (measured on an Intel Skylake-SP VM, 2
 /// threads, 19 degrees, 1000-step segments of each setting interleaved in one run: own chunks
 /// of 64 and taken ones of 64 were 2-3 % slower than 128 / 32; 128 / 32, 128 / 16 and 192 /
 /// 32 were within noise of each other).
 const OWN_CHUNK: usize = 128;
+/// Slots at the end of a member's own gather that it claims [`OWN_CHUNK`] at a time (so that
+/// another member may take some), after claiming the rest at once. Every chunk costs some
+/// work of its own (its wall contacts are evaluated in their own batches), and a slot
+/// gathered by another member costs both cores cache misses. On a Zen 2 VM (2 threads,
+/// LAMMPS peer scene, 0.2 s) chunks of 128 throughout took 6.84 / 6.85 s, this tail of 256
+/// 6.65 / 6.67 s, and no chunks taken at all 6.58 / 6.62 s.
+const STEAL_TAIL: usize = 256;
 /// Slots per chunk that a member of [`fused_pass`] takes of another member's gather.
 const STOLEN_CHUNK: usize = 32;
 
@@ -1109,8 +1117,8 @@ pub static HOLD_BACK_MEMBER: std::sync::atomic::AtomicUsize =
 /// pairs (a [`team::Handover`]) and gathers those first slots.
 ///
 /// The other spheres' sums are completed first, all at once; then the member gathers them
-/// chunk by chunk from the front ([`team::Claims`]), while a member that has finished its own
-/// work takes chunks from the back. How fast each part goes varies from step to step (on a
+/// from the front ([`team::Claims`]): all but the last [`STEAL_TAIL`] at once, those chunk by
+/// chunk, while a member that has finished its own work takes chunks from the back. How fast each part goes varies from step to step (on a
 /// shared machine by tens of microseconds), and the cuts between parts can only fall at
 /// block boundaries: a member taking the other's last chunks evens that out.
 ///
@@ -1205,6 +1213,9 @@ fn fused_pass(
         loop {
             let claim = if from_back {
                 claims[owner].back(STOLEN_CHUNK)
+            } else if slots_done == 0 {
+                let rest = claims[owner].unclaimed();
+                claims[owner].front(rest.saturating_sub(STEAL_TAIL).max(OWN_CHUNK))
             } else {
                 claims[owner].front(OWN_CHUNK)
             };

@@ -301,6 +301,12 @@ impl Claims {
         self.claim(chunk, false)
     }
 
+    /// How many items are unclaimed (or were when this looked).
+    pub fn unclaimed(&self) -> usize {
+        let now = self.unclaimed.load(Ordering::Relaxed);
+        ((now & 0xffff_ffff) as usize).saturating_sub((now >> 32) as usize)
+    }
+
     /// True once every item is claimed (or was when this looked).
     pub fn is_empty(&self) -> bool {
         let now = self.unclaimed.load(Ordering::Relaxed);
@@ -390,7 +396,13 @@ mod tests {
             assert_eq!(claims.front(1), None);
             assert_eq!(claims.back(1), None);
         }
+        let some = Claims::new(5..15);
+        assert_eq!(some.unclaimed(), 10);
+        assert_eq!(some.front(3), Some(5..8));
+        assert_eq!(some.back(4), Some(11..15));
+        assert_eq!(some.unclaimed(), 3);
         let empty = Claims::new(5..5);
+        assert_eq!(empty.unclaimed(), 0);
         assert!(empty.is_empty());
         assert_eq!(empty.back(1), None);
         assert!(!Claims::new(5..6).is_empty());
