@@ -183,6 +183,9 @@ pub struct Simulation {
     /// a drift of its own (which every run starts with).
     #[serde(skip)]
     records: Vec<[f64; 4]>,
+    /// Room for the wall contacts of the gather, one per thread, kept from step to step.
+    #[serde(skip)]
+    wall_scratch: Vec<WallScratch>,
     /// Per slot, bit w set when wall w may touch the sphere before the next rebuild.
     #[serde(skip)]
     near_walls: Vec<u64>,
@@ -251,6 +254,7 @@ impl Simulation {
             sum_force: Vec::new(),
             sum_torque: Vec::new(),
             records: Vec::new(),
+            wall_scratch: Vec::new(),
             near_walls: Vec::new(),
             near_for: None,
             mass: Vec::new(),
@@ -630,10 +634,19 @@ impl Simulation {
             torque,
             wall_shear: &mut self.wall_shear,
         };
+        if self.wall_scratch.len() < threads {
+            self.wall_scratch.resize_with(threads, WallScratch::default);
+        }
         let clock = std::time::Instant::now();
         let due = if parallel && team::size() == Some(threads) {
-            let (due, pairs_seconds, handed_over, stolen) =
-                fused_pass(&pass, &ctx, sums, gather, block_cuts, &self.slot_cuts);
+            let (due, pairs_seconds, handed_over, stolen) = fused_pass(
+                &pass,
+                &ctx,
+                sums,
+                gather,
+                (block_cuts, &self.slot_cuts),
+                &mut self.wall_scratch,
+            );
             self.timings.pairs += pairs_seconds;
             self.timings.handed_over += handed_over;
             self.timings.stolen += stolen;
@@ -651,7 +664,7 @@ impl Simulation {
             };
             let due = if !parallel {
                 let part = gather.part(0, 0, cross, &mut self.sum_force, &mut self.sum_torque);
-                ctx.chunk(part, &mut WallScratch::default())
+                ctx.chunk(part, &mut self.wall_scratch[0])
             } else {
                 let cuts = &self.slot_cuts;
                 let mut sum_force = split_at_cuts(&mut self.sum_force, cuts, 1);
@@ -1019,11 +1032,14 @@ impl<'s> GatherArrays<'s> {
     }
 }
 
-/// What one member of [`fused_pass`] owns alone: the springs and touch masks of its pairs.
+/// What one member of [`fused_pass`] owns alone: the springs and touch masks of its pairs,
+/// and its room for wall contacts.
 struct FusedPart<'s> {
     member: usize,
     shear: &'s mut [[f64; 3]],
     masks: &'s mut [u16],
+    /// Room for its wall contacts.
+    scratch: &'s mut WallScratch,
 }
 
 /// The gather pass's arrays, shared by the members of [`fused_pass`] (see [`GatherArrays`]
@@ -1130,8 +1146,8 @@ fn fused_pass(
     ctx: &Gather<'_>,
     sums: pairs::PairSums<'_>,
     gather: GatherArrays<'_>,
-    block_cuts: &[usize],
-    slot_cuts: &[usize],
+    (block_cuts, slot_cuts): (&[usize], &[usize]),
+    scratch: &mut [WallScratch],
 ) -> (bool, f64, u64, u64) {
     use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
     let layout = pass.layout;
@@ -1141,6 +1157,7 @@ fn fused_pass(
         Some(parts),
         "a fused pass needs a team member per part"
     );
+    assert!(scratch.len() >= parts, "wall-contact room for every member");
     let n = gather.position.len();
     let n_walls = ctx.n_walls;
     let pairs::PairSums {
@@ -1158,11 +1175,13 @@ fn fused_pass(
     };
     let mut own = split_by_lengths(shear, parts_of(pairs::Layout::pair_range))
         .zip(split_by_lengths(masks, parts_of(pairs::Layout::mask_range)))
+        .zip(scratch.iter_mut())
         .enumerate()
-        .map(|(member, (shear, masks))| FusedPart {
+        .map(|(member, ((shear, masks), scratch))| FusedPart {
             member,
             shear,
             masks,
+            scratch,
         })
         .collect::<Vec<_>>();
     own.truncate(parts);
@@ -1306,7 +1325,7 @@ fn fused_pass(
         if HOLD_BACK_MEMBER.load(Ordering::Relaxed) == t {
             std::thread::sleep(std::time::Duration::from_micros(200));
         }
-        let scratch = &mut WallScratch::default();
+        let scratch = o.scratch;
         let (mut drift_due, _) = gather_claims(t, false, scratch);
         pairs_done.wait_before(t);
         // SAFETY: the earlier members' pairs are done: they no longer read slots
@@ -1607,12 +1626,19 @@ impl Default for WallHit {
     }
 }
 
-/// Room for one collection of wall contacts and their results, made once per gather pass or
-/// fused-pass member and reused by every chunk it gathers (zeroing 14 kB per chunk made small
-/// chunks slow).
+/// Room for one collection of wall contacts and their results, one per thread, kept by the
+/// simulation and reused by every chunk a thread gathers (zeroing its 14 kB per chunk made
+/// small chunks slow, and once per step per thread cost about 0.5 us).
+#[derive(Clone)]
 struct WallScratch {
     hits: [WallHit; WALL_HITS],
     out: [WallOut; WALL_HITS],
+}
+
+impl std::fmt::Debug for WallScratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("WallScratch")
+    }
 }
 
 impl Default for WallScratch {
