@@ -605,3 +605,34 @@ fn centres_changed_between_runs_are_the_ones_the_next_step_sees() {
     let other = sim.particles.velocity[1 - slot][0];
     assert!((other / -expected - 1.0).abs() < 1e-9, "other {other} m/s");
 }
+
+/// `run_steps(n)` does each next step's kick and drift inside the step before (four spheres
+/// at a time on SIMD lanes where the CPU has them), `step()` on its own, sphere by sphere:
+/// 400 spheres settling in a box for 1500 steps, with rebuilds, end in the same state bit for
+/// bit either way.
+#[test]
+fn steps_one_at_a_time_equal_a_run_of_them() {
+    let make = || {
+        let c = table(0.9, [0.3; 3]);
+        let (lo, hi) = ([0.0; 3], [0.15, 0.3, 0.1]);
+        Simulation::new(
+            random_spheres(400, lo, hi, 9),
+            closed_box(lo, hi),
+            c,
+            settings(2e-6, [1.0, -9.81, 0.0]),
+        )
+        .unwrap()
+    };
+    let mut run = make();
+    run.run_steps(1500).unwrap();
+    let mut stepped = make();
+    for _ in 0..1500 {
+        stepped.step().unwrap();
+    }
+    assert!(
+        run.neighbors().rebuilds > 2,
+        "{} rebuilds",
+        run.neighbors().rebuilds
+    );
+    assert_eq!(run.particles, stepped.particles);
+}

@@ -47,8 +47,8 @@ pub trait Lanes:
     /// True if any lane is not zero and outside the normal range [MIN_POSITIVE, MAX].
     fn any_abnormal(self) -> bool;
     /// Writes `first + l` for each lane l whose bit is set in `bits` (as [`Lanes::gt_bits`]
-    /// gives them) to `out`, in lane order, and returns how many it wrote. It may also write
-    /// up to [`LANES`] values after those (they mean nothing).
+    /// gives them) to `out`, in lane order, and returns how many it wrote. It writes at most
+    /// [`LANES`] values in all (those after the count mean nothing).
     ///
     /// # Safety
     /// `out` must be valid for writes of [`LANES`] `u32`.
@@ -69,7 +69,7 @@ pub trait Lanes:
     /// `p` must be valid for writes of [`LANES`] `f64`.
     unsafe fn store(self, p: *mut f64);
     /// Each lane three times in a row, over three values: lane l of output k is lane
-    /// (k [`LANES`] + l) / 3 (a per-sphere factor spread over the x, y, z of [`LANES`]
+    /// (k * [`LANES`] + l) / 3 (a per-sphere factor spread over the x, y, z of [`LANES`]
     /// spheres' vectors stored one after the other).
     fn spread3(self) -> [Self; 3];
 }
@@ -599,6 +599,7 @@ mod tests {
 
     /// The data movements of a [`Lanes`] type against their definitions: `push_hits` for
     /// every mask, `gather_rows`, `load`/`store` and `spread3`.
+    #[inline(always)]
     fn check_moves<T: Lanes>() {
         for bits in 0..1u32 << LANES {
             let mut out = [u32::MAX; 2 * LANES];

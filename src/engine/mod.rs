@@ -644,7 +644,8 @@ impl Simulation {
                 &ctx,
                 sums,
                 gather,
-                (block_cuts, &self.slot_cuts),
+                block_cuts,
+                &self.slot_cuts,
                 &mut self.wall_scratch,
             );
             self.timings.pairs += pairs_seconds;
@@ -678,8 +679,16 @@ impl Simulation {
                     })
                     .collect();
                 let due = std::sync::atomic::AtomicBool::new(false);
-                broadcast_parts(parts, |part| {
-                    if ctx.chunk(part, &mut WallScratch::default()) {
+                assert!(
+                    self.wall_scratch.len() >= parts.len(),
+                    "room for every part"
+                );
+                let parts: Vec<_> = parts
+                    .into_iter()
+                    .zip(self.wall_scratch.iter_mut())
+                    .collect();
+                broadcast_parts(parts, |(part, scratch)| {
+                    if ctx.chunk(part, scratch) {
                         due.store(true, std::sync::atomic::Ordering::Relaxed);
                     }
                 });
@@ -1097,7 +1106,7 @@ impl SharedGather<'_> {
 /// claim of all but its last [`STEAL_TAIL`] slots (measured on an Intel Skylake-SP VM, 2
 /// threads, 19 degrees, 1000-step segments of each setting interleaved in one run: own chunks
 /// of 64 and taken ones of 64 were 2-3 % slower than 128 / 32; 128 / 32, 128 / 16 and 192 /
-/// 32 were within noise of each other).
+/// 32 were within noise of each other; all before the first claim took all but the tail).
 const OWN_CHUNK: usize = 128;
 /// Slots at the end of a member's own gather that it claims [`OWN_CHUNK`] at a time (so that
 /// another member may take some), after claiming the rest at once. Every chunk costs some
@@ -1127,16 +1136,17 @@ pub static HOLD_BACK_MEMBER: std::sync::atomic::AtomicUsize =
 /// A member goes from its pairs straight on to its spheres instead of waiting for all pairs
 /// to be done, so that a member with more pair work and one with more gather work even out
 /// over the step. Only two things of member t depend on the members before it: their pairs
-/// read the centres, velocities and spins of member t's first slots, below
+/// read the records (centres and radii), velocities and spins of member t's first slots, below
 /// [`pairs::Layout::reach_before`] of its first block, and add cross-list entries to them.
 /// Member t therefore gathers its other spheres first, then waits for the earlier members'
 /// pairs (a [`team::Handover`]) and gathers those first slots.
 ///
 /// The other spheres' sums are completed first, all at once; then the member gathers them
 /// from the front ([`team::Claims`]): all but the last [`STEAL_TAIL`] at once, those chunk by
-/// chunk, while a member that has finished its own work takes chunks from the back. How fast each part goes varies from step to step (on a
-/// shared machine by tens of microseconds), and the cuts between parts can only fall at
-/// block boundaries: a member taking the other's last chunks evens that out.
+/// chunk, while a member that has finished its own work takes chunks from the back. How fast
+/// each part goes varies from step to step (on a shared machine by tens of microseconds), and
+/// the cuts between parts can only fall at block boundaries: a member taking the other's last
+/// chunks evens that out.
 ///
 /// The sphere arrays, sums and cross lists are lent out piece by piece through
 /// [`team::Shared`], each piece only in the phase of the pass that the SAFETY comment at its
@@ -1146,7 +1156,8 @@ fn fused_pass(
     ctx: &Gather<'_>,
     sums: pairs::PairSums<'_>,
     gather: GatherArrays<'_>,
-    (block_cuts, slot_cuts): (&[usize], &[usize]),
+    block_cuts: &[usize],
+    slot_cuts: &[usize],
     scratch: &mut [WallScratch],
 ) -> (bool, f64, u64, u64) {
     use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -1222,10 +1233,10 @@ fn fused_pass(
     let pairs_seconds = AtomicU64::new(0);
     let handed_over = AtomicU64::new(0);
     let stolen = AtomicU64::new(0);
-    // Gathers the unclaimed slots of member `owner`'s later slots (`mid..end`), claimed a
-    // chunk at a time from the front (the owner) or the back (another member) until none
-    // are left, once the owner's sums are complete; returns whether a rebuild is due and the
-    // slots gathered.
+    // Gathers the unclaimed slots of member `owner`'s later slots (`mid..end`), claimed from
+    // the front by the owner (all but the last STEAL_TAIL at once, then OWN_CHUNK at a time)
+    // or STOLEN_CHUNK at a time from the back by another member, until none are left, once
+    // the owner's sums are complete; returns whether a rebuild is due and the slots gathered.
     let gather_claims = |owner: usize, from_back: bool, scratch: &mut WallScratch| {
         summed.wait_for(owner);
         let (mut due, mut slots_done) = (false, 0);
@@ -1877,8 +1888,8 @@ impl Gather<'_> {
     /// [`lanes::LANES`] spheres at a time, their vectors' components one after the other in
     /// `T` lanes (each sphere's factors spread over its three components, see
     /// [`lanes::Lanes::spread3`]); then, sphere by sphere, the records and the rebuild test.
-    /// The same operations per component as [`DriftSettings::sphere`] and the kick of
-    /// [`Drift::chunk`], so the same bits.
+    /// The same operations per component as the scalar loop for the last spheres (the second
+    /// half kick, then [`DriftSettings::sphere`]), so the same bits.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn kick_all<T: lanes::Lanes>(

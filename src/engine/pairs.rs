@@ -514,7 +514,7 @@ impl<'a> PairPass<'a> {
     ///
     /// # Safety
     /// Every hit must be below `pairs.len()` and `out.shear.len()`; the pairs' spheres must be
-    /// in the slots of the pass's sphere arrays and `radius`, their first spheres in the block
+    /// in the slots of the pass's sphere arrays, their first spheres in the block
     /// (`lo..lo + out.force.len()`) and their second ones after their first (`lo <= j`). The
     /// bounds are checked once per pass by [`PairPass::check_bounds`], the order of the pairs
     /// (sorted by first sphere, first below second) once per list by [`Layout::update`]. The
