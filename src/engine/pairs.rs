@@ -1132,12 +1132,23 @@ mod tests {
     }
 
     /// [`jittered_lattice`] with its layout, Mindlin contact constants and masses of 20 g.
-    fn lattice_setup() -> (Particles, NeighborList, Layout, PairParams, Vec<f64>) {
+    /// The lattice's spheres (with their records), list, layout, contact constants and
+    /// masses.
+    fn lattice_setup() -> (Lattice, NeighborList, Layout, PairParams, Vec<f64>) {
         let (particles, nl) = jittered_lattice();
         let n = particles.len();
         let mut layout = Layout::default();
         layout.update(&nl.pairs, n, nl.rebuilds);
-        (particles, nl, layout, params(true), vec![0.02; n])
+        let mut spheres = Vec::new();
+        particles.centres_and_radii(&mut spheres);
+        let lattice = Lattice { particles, spheres };
+        (lattice, nl, layout, params(true), vec![0.02; n])
+    }
+
+    /// Spheres and their [x, y, z, r] records.
+    struct Lattice {
+        particles: Particles,
+        spheres: Vec<[f64; 4]>,
     }
 
     /// A pass over the spheres `particles` and the pairs of `nl` with `layout`, contact
@@ -1212,13 +1223,12 @@ mod tests {
         if !simd_available() {
             return;
         }
-        let (particles, nl, layout, p, mass) = lattice_setup();
+        let (lattice, nl, layout, p, mass) = lattice_setup();
+        let Lattice { particles, spheres } = &lattice;
         let n = particles.len();
-        let mut spheres = Vec::new();
-        particles.centres_and_radii(&mut spheres);
         let pass = pass_over(
-            &particles,
-            &spheres,
+            particles,
+            spheres,
             &nl,
             &layout,
             &p,
@@ -1243,13 +1253,12 @@ mod tests {
 
     #[test]
     fn parts_given_only_the_slots_they_read_compute_what_the_whole_pass_does() {
-        let (particles, nl, layout, p, mass) = lattice_setup();
+        let (lattice, nl, layout, p, mass) = lattice_setup();
+        let Lattice { particles, spheres } = &lattice;
         let n = particles.len();
-        let mut spheres = Vec::new();
-        particles.centres_and_radii(&mut spheres);
         let pass = pass_over(
-            &particles,
-            &spheres,
+            particles,
+            spheres,
             &nl,
             &layout,
             &p,
