@@ -1145,6 +1145,9 @@ mod tests {
         (lattice, nl, layout, params(true), vec![0.02; n])
     }
 
+    /// Gravity of the lattice tests (m/s^2).
+    const DOWN: [f64; 3] = [0.0, -9.81, 0.0];
+
     /// Spheres and their [x, y, z, r] records.
     struct Lattice {
         particles: Particles,
@@ -1226,15 +1229,7 @@ mod tests {
         let (lattice, nl, layout, p, mass) = lattice_setup();
         let Lattice { particles, spheres } = &lattice;
         let n = particles.len();
-        let pass = pass_over(
-            particles,
-            spheres,
-            &nl,
-            &layout,
-            &p,
-            &mass,
-            [0.0, -9.81, 0.0],
-        );
+        let pass = pass_over(particles, spheres, &nl, &layout, &p, &mass, DOWN);
         let run = |simd: bool| {
             let mut out = Outputs::new(&layout, &nl.shear, n);
             let blocks = 0..layout.blocks();
@@ -1256,15 +1251,7 @@ mod tests {
         let (lattice, nl, layout, p, mass) = lattice_setup();
         let Lattice { particles, spheres } = &lattice;
         let n = particles.len();
-        let pass = pass_over(
-            particles,
-            spheres,
-            &nl,
-            &layout,
-            &p,
-            &mass,
-            [0.0, -9.81, 0.0],
-        );
+        let pass = pass_over(particles, spheres, &nl, &layout, &p, &mass, DOWN);
         // one part per block: each reads slots of the next block
         let cuts: Vec<usize> = (0..=layout.blocks()).collect();
         let mut whole = Outputs::new(&layout, &nl.shear, n);
