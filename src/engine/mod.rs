@@ -179,8 +179,9 @@ pub struct Simulation {
     #[serde(skip)]
     sum_torque: Vec<[f64; 3]>,
     /// Centre and radius of every slot, [x, y, z, r] (m): the pair pass loads both with one
-    /// read. Written with the centres by the drift, and made anew after a rebuild and after
-    /// a drift of its own (which every run starts with).
+    /// read. Written with the centres by every drift (a run starts with a drift of its own
+    /// over all spheres, so changes made to the particles between runs reach them), and made
+    /// anew after a rebuild.
     #[serde(skip)]
     records: Vec<[f64; 4]>,
     /// Room for the wall contacts of the gather, one per thread, kept from step to step.
@@ -364,8 +365,6 @@ impl Simulation {
         if !self.drifted {
             let clock = std::time::Instant::now();
             self.kick_drift();
-            // also after any change made to the particles between two runs
-            self.refresh_records();
             self.timings.drift += clock.elapsed().as_secs_f64();
         }
         for w in &mut self.walls {
@@ -726,11 +725,16 @@ impl Simulation {
             next,
             force: &p.force,
             torque: &p.torque,
+            radius: &p.radius,
             inv_mass: &p.inv_mass,
             inv_inertia: &p.inv_inertia,
         };
+        // every record is written below: a run starts here, so changes made to the particles
+        // between runs reach the records
+        let records = &mut self.records;
+        records.resize(p.len(), [0.0; 4]);
         let due = if threads == 1 {
-            ctx.chunk(0, &mut p.position, &mut p.velocity, &mut p.spin)
+            ctx.chunk(0, &mut p.position, records, &mut p.velocity, &mut p.spin)
         } else {
             // the slot ranges of the last force pass, so each thread keeps its spheres
             let n = p.len();
@@ -742,12 +746,13 @@ impl Simulation {
             }
             let due = std::sync::atomic::AtomicBool::new(false);
             let parts: Vec<_> = split_at_cuts(&mut p.position, cuts, 1)
+                .zip(split_at_cuts(records, cuts, 1))
                 .zip(split_at_cuts(&mut p.velocity, cuts, 1))
                 .zip(split_at_cuts(&mut p.spin, cuts, 1))
                 .zip(cuts.iter())
                 .collect();
-            broadcast_parts(parts, |(((x, v), w), &first)| {
-                if ctx.chunk(first, x, v, w) {
+            broadcast_parts(parts, |((((x, r), v), w), &first)| {
+                if ctx.chunk(first, x, r, v, w) {
                     due.store(true, std::sync::atomic::Ordering::Relaxed);
                 }
             });
@@ -1523,22 +1528,26 @@ struct Drift<'a> {
     next: DriftSettings<'a>,
     force: &'a [[f64; 3]],
     torque: &'a [[f64; 3]],
+    radius: &'a [f64],
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
 }
 
 impl Drift<'_> {
-    /// Kick and drift of the spheres from slot `first` on; true if a rebuild is due.
+    /// Kick and drift of the spheres from slot `first` on (centres written to `x` and
+    /// `records`); true if a rebuild is due.
     #[inline(always)]
     fn chunk(
         &self,
         first: usize,
         x: &mut [[f64; 3]],
+        records: &mut [[f64; 4]],
         v: &mut [[f64; 3]],
         w: &mut [[f64; 3]],
     ) -> bool {
         let n = x.len();
-        let (v, w) = (&mut v[..n], &mut w[..n]);
+        let (records, v, w) = (&mut records[..n], &mut v[..n], &mut w[..n]);
+        let radius = &self.radius[first..first + n];
         let force = &self.force[first..first + n];
         let torque = &self.torque[first..first + n];
         let inv_mass = &self.inv_mass[first..first + n];
@@ -1555,7 +1564,9 @@ impl Drift<'_> {
                 inv_mass[k],
                 inv_inertia[k],
             );
-            due |= s.rebuild_due(first + k, x[k]);
+            let c = x[k];
+            records[k] = [c[0], c[1], c[2], radius[k]];
+            due |= s.rebuild_due(first + k, c);
         }
         due
     }
