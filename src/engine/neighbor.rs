@@ -135,7 +135,7 @@ impl NeighborList {
 
     /// [`NeighborList::rebuild`] with the pair search and the history carry-over split into
     /// `parts` pieces, run on the members of the current team when it has `parts` (see
-    /// [`super::broadcast_parts`]). The list is the same for every `parts`.
+    /// `broadcast_parts`). The list is the same for every `parts`.
     pub fn rebuild_in_parts(
         &mut self,
         particles: &Particles,
