@@ -1,5 +1,8 @@
 //! Fixed-width lane types for the batched contact kernel: a [`Lanes`] value holds one `f64` per
-//! contact of a batch, a [`V3`] a 3-vector per contact.
+//! contact of a batch, a [`V3`] a 3-vector per contact. The same types carry the data moves of
+//! the passes around the kernel: the scan's hits ([`Lanes::push_hits`]), the spheres' records
+//! ([`Lanes::gather_rows`]), and the kick and drift of four spheres' vectors stored one after
+//! the other ([`Lanes::load`], [`Lanes::store`], [`Lanes::spread3`]).
 //!
 //! Two implementations with identical results: [`Portable`] (plain arrays, any CPU) and, on
 //! x86-64, [`Avx`] (AVX intrinsics, used only after the CPU has been checked at run time).
