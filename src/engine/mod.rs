@@ -34,7 +34,7 @@ use forces::{contact_force, forget_spring, sphere_wall};
 use neighbor::{Grid, NeighborList};
 use serde::{Deserialize, Serialize};
 pub use state::Particles;
-use state::{add, dot, scale, sub};
+use state::{add, centre_radius, dot, scale, sub};
 pub use walls::Wall;
 
 /// Smallest scene that [`Simulation::run_steps`] runs with a [`team`] of threads: four
@@ -386,11 +386,6 @@ impl Simulation {
         Ok(())
     }
 
-    /// Makes [`Simulation::records`] anew from the centres and radii.
-    fn refresh_records(&mut self) {
-        self.particles.centres_and_radii(&mut self.records);
-    }
-
     /// Removes spheres outside the keep region, sorts the rest in cell order, rebuilds the list.
     fn rebuild(&mut self) {
         let n_walls = self.walls.len().max(1);
@@ -442,7 +437,8 @@ impl Simulation {
         self.keep_test = (from, keep);
         self.rebuild_due = false;
         self.near_for = None;
-        self.refresh_records();
+        // the slots moved
+        self.particles.centres_and_radii(&mut self.records);
     }
 
     /// The first slot the drift must test against the keep region (0 unless the last rebuild
@@ -1564,9 +1560,8 @@ impl Drift<'_> {
                 inv_mass[k],
                 inv_inertia[k],
             );
-            let c = x[k];
-            records[k] = [c[0], c[1], c[2], radius[k]];
-            due |= s.rebuild_due(first + k, c);
+            records[k] = centre_radius(x[k], radius[k]);
+            due |= s.rebuild_due(first + k, x[k]);
         }
         due
     }
@@ -1973,9 +1968,8 @@ impl Gather<'_> {
         let mut due = false;
         if let Some(next) = &self.next {
             for k in 0..grouped {
-                let c = position[k];
-                records[k] = [c[0], c[1], c[2], radius[k]];
-                due |= next.rebuild_due(first + k, c);
+                records[k] = centre_radius(position[k], radius[k]);
+                due |= next.rebuild_due(first + k, position[k]);
             }
         }
         for k in grouped..n {
@@ -1986,7 +1980,7 @@ impl Gather<'_> {
             if let Some(next) = &self.next {
                 let (x, v, w) = (&mut position[k], &mut velocity[k], &mut spin[k]);
                 next.sphere(x, v, w, f, t, inv_mass[k], inv_inertia[k]);
-                records[k] = [x[0], x[1], x[2], radius[k]];
+                records[k] = centre_radius(*x, radius[k]);
                 due |= next.rebuild_due(first + k, *x);
             }
         }

@@ -1131,9 +1131,8 @@ mod tests {
         }
     }
 
-    /// [`jittered_lattice`] with its layout, Mindlin contact constants and masses of 20 g.
-    /// The lattice's spheres (with their records), list, layout, contact constants and
-    /// masses.
+    /// [`jittered_lattice`] (its spheres with their records) with its layout, Mindlin contact
+    /// constants and masses of 20 g.
     fn lattice_setup() -> (Lattice, NeighborList, Layout, PairParams, Vec<f64>) {
         let (particles, nl) = jittered_lattice();
         let n = particles.len();

@@ -48,7 +48,7 @@ impl Particles {
             self.position
                 .iter()
                 .zip(&self.radius)
-                .map(|(x, &r)| [x[0], x[1], x[2], r]),
+                .map(|(&x, &r)| centre_radius(x, r)),
         );
     }
 
@@ -142,6 +142,13 @@ pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
         a[2] * b[0] - a[0] * b[2],
         a[0] * b[1] - a[1] * b[0],
     ]
+}
+
+/// The record [x, y, z, r] of a sphere with centre `x` (m) and radius `r` (m), the form the
+/// pair pass reads (see [`Particles::centres_and_radii`]).
+#[inline(always)]
+pub fn centre_radius(x: [f64; 3], r: f64) -> [f64; 4] {
+    [x[0], x[1], x[2], r]
 }
 
 /// a + b

@@ -309,8 +309,7 @@ impl Claims {
 
     /// True once every item is claimed (or was when this looked).
     pub fn is_empty(&self) -> bool {
-        let now = self.unclaimed.load(Ordering::Relaxed);
-        (now >> 32) >= (now & 0xffff_ffff)
+        self.unclaimed() == 0
     }
 
     fn claim(&self, chunk: usize, front: bool) -> Option<Range<usize>> {
