@@ -11,12 +11,11 @@
 //! of a slice, [`Handover`] tells the members waiting on a piece that its writer is done, and
 //! [`Claims`] lets a member that has run out of work take chunks of another's.
 
-use std::cell::Cell;
+use std::cell::{Cell, UnsafeCell};
 use std::marker::PhantomData;
 use std::ops::Range;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 /// The work of one pass: called once with each member index.
 type Task = dyn Fn(usize) + Sync;
@@ -37,13 +36,22 @@ struct Team {
     epoch: AtomicUsize,
     /// Helpers finished with the current pass.
     done: AtomicUsize,
-    /// The current pass.
-    task: Mutex<Option<TaskPtr>>,
+    /// The current pass: written by the leader before it advances `epoch`, read by the
+    /// helpers once they see it advanced (see `Sync for Team`).
+    task: UnsafeCell<Option<TaskPtr>>,
     /// Set when the team is to stop.
     stop: AtomicBool,
     /// Set when a helper's part panicked.
     panicked: AtomicBool,
 }
+
+// SAFETY: `task` is the one field that is not `Sync`. The leader writes it only between
+// passes: after every helper has counted itself in `done` for the last pass (an Acquire load
+// that sees their Release increments) and before it advances `epoch` (Release); a helper
+// reads it only after it has seen `epoch` advance (Acquire) and before it counts itself in
+// `done`. A write and a read never overlap, and every read sees the last write. (A mutex
+// there made each pass start and end with two more cache-line transfers between cores.)
+unsafe impl Sync for Team {}
 
 thread_local! {
     /// The team the current thread leads, if any.
@@ -74,7 +82,7 @@ pub fn with_team<R>(size: usize, body: impl FnOnce() -> R) -> R {
         size,
         epoch: AtomicUsize::new(0),
         done: AtomicUsize::new(0),
-        task: Mutex::new(None),
+        task: UnsafeCell::new(None),
         stop: AtomicBool::new(false),
         panicked: AtomicBool::new(false),
     };
@@ -117,7 +125,9 @@ fn helper(team: &Team, index: usize) {
         if team.stop.load(Ordering::Acquire) {
             return;
         }
-        let task = team.task.lock().map(|t| *t).unwrap_or(None);
+        // SAFETY: see `Sync for Team`: the leader does not write `task` again until this
+        // helper has counted itself in `done`.
+        let task = unsafe { *team.task.get() };
         if let Some(task) = task {
             // SAFETY: `run` keeps the task alive until `done` counts this helper.
             let part = catch_unwind(AssertUnwindSafe(|| unsafe { (*task.0)(index) }));
@@ -148,20 +158,20 @@ pub fn run(task: &(dyn Fn(usize) + Sync)) -> bool {
     let team = unsafe { &*team };
     // SAFETY: only the lifetime is erased; the pointer is not used after the wait below.
     let erased: *const Task = unsafe { std::mem::transmute(task as *const (dyn Fn(usize) + Sync)) };
-    if let Ok(mut slot) = team.task.lock() {
-        *slot = Some(TaskPtr(erased));
-    }
+    // SAFETY: see `Sync for Team`: every helper counted itself in `done` for the last pass
+    // (the wait at the end of the last `run`), and none reads `task` before `epoch` advances.
+    unsafe { *team.task.get() = Some(TaskPtr(erased)) };
     team.done.store(0, Ordering::Relaxed);
     team.epoch.fetch_add(1, Ordering::Release);
     let own = catch_unwind(AssertUnwindSafe(|| task(0)));
     wait_until(|| team.done.load(Ordering::Acquire) == team.size - 1);
-    if let Ok(mut slot) = team.task.lock() {
-        *slot = None;
-    }
+    // `task` keeps the pointer until the next pass overwrites it; no helper reads it before
     if let Err(panic) = own {
         resume_unwind(panic);
     }
-    if team.panicked.swap(false, Ordering::AcqRel) {
+    // the helpers' stores came before their counts in `done`, which the wait above saw
+    if team.panicked.load(Ordering::Relaxed) {
+        team.panicked.store(false, Ordering::Relaxed);
         panic!("a team thread panicked during a pass");
     }
     true
@@ -346,6 +356,47 @@ impl Claims {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_member_runs_every_pass_once_with_that_pass_task() {
+        // many short passes, each with its own task (a closure over the pass number): a
+        // helper that ran a stale task, skipped a pass or ran one twice shows in the counts
+        for size in [2, 3] {
+            with_team(size, || {
+                assert_eq!(super::size(), Some(size));
+                let runs: Vec<AtomicU64> = (0..size).map(|_| AtomicU64::new(0)).collect();
+                for pass in 0..2000u64 {
+                    let task = |t: usize| {
+                        runs[t].fetch_add(pass + 1, Ordering::Relaxed);
+                    };
+                    assert!(run(&task));
+                    let want = (pass + 1) * (pass + 2) / 2;
+                    for (t, r) in runs.iter().enumerate() {
+                        assert_eq!(r.load(Ordering::Relaxed), want, "member {t}, pass {pass}");
+                    }
+                }
+            });
+        }
+        assert!(!run(&|_| ()), "no team outside `with_team`");
+    }
+
+    #[test]
+    fn a_panicking_helper_fails_its_pass_and_the_team_goes_on() {
+        with_team(2, || {
+            let failed = catch_unwind(AssertUnwindSafe(|| {
+                run(&|t| assert!(t != 1, "member 1 fails"));
+            }));
+            let message = failed.expect_err("the pass reports the helper's panic");
+            let text = message.downcast_ref::<&str>().copied().unwrap_or_default();
+            assert!(text.contains("a team thread panicked"), "{text}");
+            // the next pass runs on both members and reports no stale panic
+            let ran = AtomicU64::new(0);
+            assert!(run(&|t| {
+                ran.fetch_add(1 << (8 * t), Ordering::Relaxed);
+            }));
+            assert_eq!(ran.into_inner(), 0x101);
+        });
+    }
 
     #[test]
     fn claims_from_both_ends_take_every_item_once() {
