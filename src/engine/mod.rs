@@ -183,7 +183,7 @@ pub struct Simulation {
     /// over all spheres, so changes made to the particles between runs reach them), and made
     /// anew after a rebuild.
     #[serde(skip)]
-    records: Vec<[f64; 4]>,
+    records: state::Records,
     /// Room for the wall contacts of the gather, one per thread, kept from step to step.
     #[serde(skip)]
     wall_scratch: Vec<WallScratch>,
@@ -254,7 +254,7 @@ impl Simulation {
             planes: Vec::new(),
             sum_force: Vec::new(),
             sum_torque: Vec::new(),
-            records: Vec::new(),
+            records: state::Records::default(),
             wall_scratch: Vec::new(),
             near_walls: Vec::new(),
             near_for: None,
@@ -438,7 +438,7 @@ impl Simulation {
         self.rebuild_due = false;
         self.near_for = None;
         // the slots moved
-        self.particles.centres_and_radii(&mut self.records);
+        self.records.make(&self.particles);
     }
 
     /// The first slot the drift must test against the keep region (0 unless the last rebuild
@@ -728,7 +728,7 @@ impl Simulation {
         // every record is written below: a run starts here, so changes made to the particles
         // between runs reach the records
         let records = &mut self.records;
-        records.resize(p.len(), [0.0; 4]);
+        records.resize(p.len());
         let due = if threads == 1 {
             ctx.chunk(0, &mut p.position, records, &mut p.velocity, &mut p.spin)
         } else {

@@ -144,6 +144,54 @@ pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+/// The records [x, y, z, r] of every slot (see [`centre_radius`]) in a buffer aligned to 32
+/// bytes, so that no record straddles two cache lines: the pair pass loads each with one
+/// 256-bit read. A `Vec<[f64; 4]>` is only 8-byte aligned, and where its buffer lands
+/// depends on what was allocated before: with records at 16 bytes past a line, half of them
+/// straddle one.
+#[derive(Debug, Clone, Default)]
+pub struct Records(Vec<Record>);
+
+/// One record, aligned to its size.
+#[repr(C, align(32))]
+#[derive(Debug, Clone, Copy, Default)]
+struct Record([f64; 4]);
+
+impl Records {
+    /// The records of `particles`' slots.
+    pub fn make(&mut self, particles: &Particles) {
+        self.0.clear();
+        self.0.extend(
+            particles
+                .position
+                .iter()
+                .zip(&particles.radius)
+                .map(|(&x, &r)| Record(centre_radius(x, r))),
+        );
+    }
+
+    /// Makes room for `n` records (new ones zero).
+    pub fn resize(&mut self, n: usize) {
+        self.0.resize(n, Record::default());
+    }
+}
+
+impl std::ops::Deref for Records {
+    type Target = [[f64; 4]];
+    fn deref(&self) -> &[[f64; 4]] {
+        // SAFETY: `Record` is `repr(C)` around one `[f64; 4]`: the same size (32 bytes) and
+        // a larger alignment, so its slice is a valid slice of `[f64; 4]`.
+        unsafe { std::slice::from_raw_parts(self.0.as_ptr().cast(), self.0.len()) }
+    }
+}
+
+impl std::ops::DerefMut for Records {
+    fn deref_mut(&mut self) -> &mut [[f64; 4]] {
+        // SAFETY: as in `deref`.
+        unsafe { std::slice::from_raw_parts_mut(self.0.as_mut_ptr().cast(), self.0.len()) }
+    }
+}
+
 /// The record [x, y, z, r] of a sphere with centre `x` (m) and radius `r` (m), the form the
 /// pair pass reads (see [`Particles::centres_and_radii`]).
 #[inline(always)]
@@ -167,4 +215,30 @@ pub fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 #[inline(always)]
 pub fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
     [a[0] * s, a[1] * s, a[2] * s]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn records_are_aligned_to_their_size_and_hold_centres_and_radii() {
+        let mut particles = Particles::default();
+        let mut records = Records::default();
+        // allocations of odd sizes in between, so that some buffer would land off a line
+        let mut keep = Vec::new();
+        for n in 1..40u32 {
+            particles.push(n, [0.1 * n as f64, -0.2, 0.3 + n as f64], 0.008, 2500.0);
+            keep.push(vec![0u8; 8 * n as usize + 8]);
+            records.make(&particles);
+            assert_eq!(records.as_ptr() as usize % 32, 0, "{n} records");
+            let mut plain = Vec::new();
+            particles.centres_and_radii(&mut plain);
+            assert_eq!(&records[..], &plain[..]);
+            records.resize(2 * n as usize);
+            assert_eq!(records.as_ptr() as usize % 32, 0);
+            assert_eq!(records[..n as usize], plain[..]);
+            assert!(records[n as usize..].iter().all(|r| *r == [0.0; 4]));
+        }
+    }
 }
