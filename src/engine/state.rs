@@ -1,4 +1,5 @@
-//! Particle state as structure-of-arrays.
+//! Particle state as structure-of-arrays, and the [x, y, z, r] records that the pair pass reads
+//! (kept 32-byte aligned: [`Records`]).
 
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
