@@ -165,13 +165,17 @@ pub fn run(task: &(dyn Fn(usize) + Sync)) -> bool {
     team.epoch.fetch_add(1, Ordering::Release);
     let own = catch_unwind(AssertUnwindSafe(|| task(0)));
     wait_until(|| team.done.load(Ordering::Acquire) == team.size - 1);
-    // `task` keeps the pointer until the next pass overwrites it; no helper reads it before
+    // `task` keeps the pointer until the next pass overwrites it; no helper reads it before.
+    // The helpers' stores to `panicked` came before their counts in `done`, which the wait
+    // above saw; the flag is reset whoever panicked, so that no later pass reports it.
+    let helper_panicked = team.panicked.load(Ordering::Relaxed);
+    if helper_panicked {
+        team.panicked.store(false, Ordering::Relaxed);
+    }
     if let Err(panic) = own {
         resume_unwind(panic);
     }
-    // the helpers' stores came before their counts in `done`, which the wait above saw
-    if team.panicked.load(Ordering::Relaxed) {
-        team.panicked.store(false, Ordering::Relaxed);
+    if helper_panicked {
         panic!("a team thread panicked during a pass");
     }
     true
@@ -395,6 +399,18 @@ mod tests {
                 ran.fetch_add(1 << (8 * t), Ordering::Relaxed);
             }));
             assert_eq!(ran.into_inner(), 0x101);
+            // both members fail: the leader's own panic is the one reported, and the helper's
+            // is not carried over to the next pass
+            let failed = catch_unwind(AssertUnwindSafe(|| {
+                run(&|t| panic!("member {t} fails"));
+            }));
+            let message = failed.expect_err("the pass reports a panic");
+            let text = message
+                .downcast_ref::<String>()
+                .cloned()
+                .unwrap_or_default();
+            assert_eq!(text, "member 0 fails");
+            assert!(run(&|_| ()), "a clean pass after both failed");
         });
     }
 
