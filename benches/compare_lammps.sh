@@ -2,22 +2,24 @@
 # Times the LAMMPS peer (pair gran/hooke/history, one MPI rank, one OpenMP thread) and
 # flumecal's `cargo bench --bench lammps` (one thread, then two) on the same scene, back to
 # back, and prints the ratios of particle-steps per second: ours / LAMMPS, and ours on two
-# threads / ours on one. Then it runs one thread and two side by side in one process, in
-# turns of 1000 steps (FLUMECAL_INTERLEAVE=2), for a two-thread ratio that a noisy machine
-# moves less; set INTERLEAVED=no to skip that run. Last, it runs LAMMPS and our one-thread
-# bench at the same time, one on each of the first two CPUs the script may use, twice with
-# the two swapped (our bench repeated while LAMMPS runs; only our runs that end before
-# LAMMPS does count), so that both sides see the same spells; set CONCURRENT=no to skip that
-# (it needs two CPUs and taskset; on a machine with hyperthreads, pick two cores yourself
-# with taskset on the whole script).
+# threads / ours on one. Then PAIRS (default 3; 0 skips them) pairs of whole one- and
+# two-thread runs, alternated, give the spread of the two-thread ratio (it flips between fast
+# and slow spells from one run to the next on a shared machine). Then it runs one thread and
+# two side by side in one process, in turns of 1000 steps (FLUMECAL_INTERLEAVE=2), for a
+# two-thread ratio that a noisy machine moves less; set INTERLEAVED=no to skip that run.
+# Last, it runs LAMMPS and our one-thread bench at the same time, one on each of the first
+# two CPUs the script may use, twice with the two swapped (our bench repeated while LAMMPS
+# runs; only our runs that end before LAMMPS does count), so that both sides see the same
+# spells; set CONCURRENT=no to skip that (it needs two CPUs and taskset; on a machine with
+# hyperthreads, pick two cores yourself with taskset on the whole script).
 #
 # usage: benches/compare_lammps.sh [VENV_DIR]
 #   VENV_DIR   venv holding bin/lmp (default $LAMMPS_VENV or /tmp/lmp); LAMMPS is installed
 #              there with pip if missing (about a minute, about 400 MB)
 # env: FLUMECAL_LAMMPS_DIR (peer folder, default ../shared/peers/lammps from the crate root),
-#      TEND (simulated seconds, default 0.2), FLUMECAL_LAMMPS_SKIN (our Verlet skin as a
-#      fraction of D; default the engine's 0.05, the LAMMPS input's is 0.1), CARGO_TARGET_DIR
-#      (passed to cargo as usual)
+#      TEND (simulated seconds, default 0.2), PAIRS (see above), FLUMECAL_LAMMPS_SKIN (our
+#      Verlet skin as a fraction of D; default the engine's 0.05, the LAMMPS input's is 0.1),
+#      CARGO_TARGET_DIR (passed to cargo as usual)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv=${1:-${LAMMPS_VENV:-/tmp/lmp}}
@@ -67,6 +69,30 @@ awk -v t="$l_time" -v p="$l_procs" -v n="$l_steps" -v m="$l_atoms" -v ours="$our
     printf "ratio flumecal / LAMMPS = %.2f\n", ours / lammps
     printf "flumecal 2 threads: %.3e particle-steps/s = %.2fx our 1 thread, %.2fx LAMMPS 1 proc\n", ours2, ours2 / ours, ours2 / lammps
 }'
+
+# two threads have fast and slow spells that flip from one run to the next (README,
+# Performance): whole runs of one and two threads alternated, each pair's ratio, the median
+# and the best
+pairs=${PAIRS:-3}
+if [ "$pairs" -gt 0 ]; then
+    echo "== flumecal (benches/lammps.rs), 1 and 2 threads alternated, whole runs, $pairs pairs"
+    ratios=()
+    for ((k = 1; k <= pairs; k++)); do
+        r=()
+        for threads in 1 2; do
+            out=$(cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" \
+                FLUMECAL_THREADS=$threads cargo bench --bench lammps 2>/dev/null | tail -1)
+            r+=("$(echo "$out" | sed -n 's/.*wall_s=\([0-9.]*\).*/\1/p')")
+        done
+        ratio=$(awk -v a="${r[0]}" -v b="${r[1]}" 'BEGIN { printf "%.2f", a / b }')
+        echo "pair $k: 1 thread ${r[0]} s, 2 threads ${r[1]} s: ${ratio}x"
+        ratios+=("$ratio")
+    done
+    printf '%s\n' "${ratios[@]}" | sort -n | awk '{ v[NR] = $1 } END {
+        m = (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2
+        printf "2 threads over 1, %d pairs: median %.2fx, best %.2fx, worst %.2fx\n", NR, m, v[NR], v[1]
+    }'
+fi
 
 if [ "${INTERLEAVED:-yes}" != no ]; then
     echo "== flumecal (benches/lammps.rs, 1 and 2 threads in turns of 1000 steps, one process)"
