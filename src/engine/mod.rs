@@ -1103,14 +1103,16 @@ impl SharedGather<'_> {
     }
 }
 
-/// Slots per chunk that a member of [`fused_pass`] claims of its own gather, after a first
-/// claim of all but its last [`STEAL_TAIL`] slots (measured on an Intel Skylake-SP VM, 2
-/// threads, 19 degrees, 1000-step segments of each setting interleaved in one run: own chunks
-/// of 64 and taken ones of 64 were 2-3 % slower than 128 / 32; 128 / 32, 128 / 16 and 192 /
-/// 32 were within noise of each other; all before the first claim took all but the tail).
+/// Slots per chunk that a member of [`fused_pass`] claims of its own gather after its first
+/// claim (of all but its last [`STEAL_TAIL`] slots, and at least this many); with the tail
+/// shorter than a chunk, the second claim takes what the other members left of the tail.
+/// Measured on an Intel Skylake-SP VM, 2 threads, 19 degrees, 1000-step segments of each
+/// setting interleaved in one run: own chunks of 64 and taken ones of 64 were 2-3 % slower
+/// than 128 / 32; 128 / 32, 128 / 16 and 192 / 32 were within noise of each other (all with a
+/// first claim of all but the tail).
 const OWN_CHUNK: usize = 128;
 /// Slots at the end of a member's own gather that another member may take (the owner claims
-/// the rest at once, then these at most [`OWN_CHUNK`] at a time). Every chunk costs some work
+/// the rest at once, then what is left of these in one more claim). Every chunk costs some work
 /// of its own (its wall contacts are evaluated in their own batches), and a slot gathered by
 /// another member costs both cores cache misses, in this step and in the next one's pairs.
 /// On a Zen 2 VM (2 threads, LAMMPS peer scene, 0.2 s): chunks of 128 throughout took 6.84 /
@@ -1145,8 +1147,9 @@ pub static HOLD_BACK_MEMBER: std::sync::atomic::AtomicUsize =
 /// pairs (a [`team::Handover`]) and gathers those first slots.
 ///
 /// The other spheres' sums are completed first, all at once; then the member gathers them
-/// from the front ([`team::Claims`]): all but the last [`STEAL_TAIL`] at once, those chunk by
-/// chunk, while a member that has finished its own work takes chunks from the back. How fast
+/// from the front ([`team::Claims`]): all but the last [`STEAL_TAIL`] at once, then what is
+/// left of those, while a member that has finished its own work takes chunks of
+/// [`STOLEN_CHUNK`] from the back. How fast
 /// each part goes varies from step to step (on a shared machine by tens of microseconds), and
 /// the cuts between parts can only fall at block boundaries: a member taking the other's last
 /// chunks evens that out.

@@ -158,6 +158,9 @@ pub struct Records(Vec<Record>);
 #[derive(Debug, Clone, Copy, Default)]
 struct Record([f64; 4]);
 
+// what viewing a slice of records as a slice of [f64; 4] relies on: the same stride
+const _: () = assert!(std::mem::size_of::<Record>() == std::mem::size_of::<[f64; 4]>());
+
 impl Records {
     /// The records of `particles`' slots.
     pub fn make(&mut self, particles: &Particles) {

@@ -163,7 +163,12 @@ pub fn run(task: &(dyn Fn(usize) + Sync)) -> bool {
     unsafe { *team.task.get() = Some(TaskPtr(erased)) };
     team.done.store(0, Ordering::Relaxed);
     team.epoch.fetch_add(1, Ordering::Release);
+    // The leader's part runs as the helpers' do, outside the team: a `run` (or
+    // `broadcast_parts`) inside it finds no team and does its parts without one, instead of
+    // starting a pass that would write `task` while the helpers may still read it.
+    CURRENT.set(std::ptr::null());
     let own = catch_unwind(AssertUnwindSafe(|| task(0)));
+    CURRENT.set(team);
     wait_until(|| team.done.load(Ordering::Acquire) == team.size - 1);
     // `task` keeps the pointer until the next pass overwrites it; no helper reads it before.
     // The helpers' stores to `panicked` came before their counts in `done`, which the wait
@@ -382,6 +387,28 @@ mod tests {
             });
         }
         assert!(!run(&|_| ()), "no team outside `with_team`");
+    }
+
+    #[test]
+    fn inside_a_part_there_is_no_team() {
+        // every member's part, the leader's too, sees no team: a nested `run` runs nothing
+        // and says so, and the team is there again after the pass
+        with_team(2, || {
+            let nested = [AtomicBool::new(true), AtomicBool::new(true)];
+            assert!(run(&|t| {
+                nested[t].store(size().is_some() || run(&|_| ()), Ordering::Relaxed);
+            }));
+            assert!(
+                !nested[0].load(Ordering::Relaxed),
+                "the leader's part saw the team"
+            );
+            assert!(
+                !nested[1].load(Ordering::Relaxed),
+                "the helper's part saw the team"
+            );
+            assert_eq!(size(), Some(2));
+            assert!(run(&|_| ()));
+        });
     }
 
     #[test]
