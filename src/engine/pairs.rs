@@ -877,7 +877,7 @@ mod tests {
     use crate::contact::{ContactModel, ContactTable, PairInput, PairKind, TangentialStiffness};
     use crate::engine::forces::{contact_force, sphere_sphere};
     use crate::engine::neighbor::{Grid, NeighborList};
-    use crate::engine::state::{scale, Particles};
+    use crate::engine::state::{scale, Particles, Records};
     use crate::flume::Scene;
     use crate::rng::SplitMix64 as Rng;
 
@@ -1052,8 +1052,8 @@ mod tests {
         let p = params(true);
         let mass: Vec<f64> = (0..n).map(|k| particles.mass(k)).collect();
         let gravity = [0.0, -9.81, 0.0];
-        let mut spheres = Vec::new();
-        particles.centres_and_radii(&mut spheres);
+        let mut spheres = Records::default();
+        spheres.make(&particles);
         let pass = pass_over(&particles, &spheres, &nl, &layout, &p, &mass, gravity);
         // reference: every pair in order, straight into per-sphere totals
         let mut want_f: Vec<[f64; 3]> = mass.iter().map(|&m| gravity_force(gravity, m)).collect();
@@ -1138,8 +1138,8 @@ mod tests {
         let n = particles.len();
         let mut layout = Layout::default();
         layout.update(&nl.pairs, n, nl.rebuilds);
-        let mut spheres = Vec::new();
-        particles.centres_and_radii(&mut spheres);
+        let mut spheres = Records::default();
+        spheres.make(&particles);
         let lattice = Lattice { particles, spheres };
         (lattice, nl, layout, params(true), vec![0.02; n])
     }
@@ -1150,7 +1150,7 @@ mod tests {
     /// Spheres and their [x, y, z, r] records.
     struct Lattice {
         particles: Particles,
-        spheres: Vec<[f64; 4]>,
+        spheres: Records,
     }
 
     /// A pass over the spheres `particles` and the pairs of `nl` with `layout`, contact
@@ -1327,8 +1327,8 @@ mod tests {
             let mut cross = vec![Cross::default(); layout.cross_count()];
             let mut cross_len = vec![[0; 2]; layout.blocks()];
             let (mut force, mut torque) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
-            let mut spheres = Vec::new();
-            particles.centres_and_radii(&mut spheres);
+            let mut spheres = Records::default();
+            spheres.make(particles);
             let run = pass_over(particles, &spheres, &nl, &layout, &p, &mass, [0.0; 3]);
             let out = PairSums {
                 shear,

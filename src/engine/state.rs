@@ -41,18 +41,6 @@ impl Particles {
         self.id.is_empty()
     }
 
-    /// Centre and radius of every sphere as [x, y, z, r] (m), written into `out` (the form
-    /// the pair pass reads; no allocation once `out` has room).
-    pub fn centres_and_radii(&self, out: &mut Vec<[f64; 4]>) {
-        out.clear();
-        out.extend(
-            self.position
-                .iter()
-                .zip(&self.radius)
-                .map(|(&x, &r)| centre_radius(x, r)),
-        );
-    }
-
     /// Adds a sphere at rest with the given id, centre (m), radius (m) and density (kg/m^3).
     pub fn push(&mut self, id: u32, position: [f64; 3], radius: f64, density: f64) {
         let mass = density * 4.0 / 3.0 * PI * radius.powi(3);
@@ -197,7 +185,7 @@ impl std::ops::DerefMut for Records {
 }
 
 /// The record [x, y, z, r] of a sphere with centre `x` (m) and radius `r` (m), the form the
-/// pair pass reads (see [`Particles::centres_and_radii`]).
+/// pair pass reads (see [`Records`]).
 #[inline(always)]
 pub fn centre_radius(x: [f64; 3], r: f64) -> [f64; 4] {
     [x[0], x[1], x[2], r]
@@ -236,8 +224,12 @@ mod tests {
             keep.push(vec![0u8; 8 * n as usize + 8]);
             records.make(&particles);
             assert_eq!(records.as_ptr() as usize % 32, 0, "{n} records");
-            let mut plain = Vec::new();
-            particles.centres_and_radii(&mut plain);
+            let plain: Vec<[f64; 4]> = (0..particles.len())
+                .map(|k| {
+                    let [x, y, z] = particles.position[k];
+                    [x, y, z, particles.radius[k]]
+                })
+                .collect();
             assert_eq!(&records[..], &plain[..]);
             records.resize(2 * n as usize);
             assert_eq!(records.as_ptr() as usize % 32, 0);
