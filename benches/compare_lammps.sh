@@ -4,7 +4,9 @@
 # back, and prints the ratios of particle-steps per second: ours / LAMMPS, and ours on two
 # threads / ours on one. Then PAIRS (default 3; 0 skips them) pairs of whole one- and
 # two-thread runs, alternated, give the spread of the two-thread ratio (it flips between fast
-# and slow spells from one run to the next on a shared machine). Then it runs one thread and
+# and slow spells from one run to the next on a shared machine; every two-thread run also
+# prints the core-to-core round trip of a cache line, measured before and after it, which
+# tells the spells apart). Then it runs one thread and
 # two side by side in one process, in turns of 1000 steps (FLUMECAL_INTERLEAVE=2), for a
 # two-thread ratio that a noisy machine moves less; set INTERLEAVED=no to skip that run.
 # Last, it runs LAMMPS and our one-thread bench at the same time, one on each of the first
@@ -59,6 +61,7 @@ ours=$(echo "$ours_out" | sed -n 's/.*particle_steps_per_s=\([0-9.eE+-]*\).*/\1/
 echo "== flumecal (benches/lammps.rs, 2 threads)"
 ours2_out=$(cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" FLUMECAL_THREADS=2 \
     cargo bench --bench lammps 2>/dev/null)
+echo "$ours2_out" | grep 'round trip' || true
 echo "$ours2_out" | tail -1
 ours2=$(echo "$ours2_out" | sed -n 's/.*particle_steps_per_s=\([0-9.eE+-]*\).*/\1/p')
 
@@ -70,22 +73,25 @@ awk -v t="$l_time" -v p="$l_procs" -v n="$l_steps" -v m="$l_atoms" -v ours="$our
     printf "flumecal 2 threads: %.3e particle-steps/s = %.2fx our 1 thread, %.2fx LAMMPS 1 proc\n", ours2, ours2 / ours, ours2 / lammps
 }'
 
-# two threads have fast and slow spells that flip from one run to the next (README,
-# Performance): whole runs of one and two threads alternated, each pair's ratio, the median
-# and the best
+# two threads have fast and slow spells (README, Performance): on a VM they follow how far
+# apart the host puts the two virtual CPUs, which the bench measures as the round trip of a
+# cache line between two threads before and after each two-thread run. Whole runs of one and
+# two threads alternated, each pair's ratio with those round trips, the median and the best
 pairs=${PAIRS:-3}
 if [ "$pairs" -gt 0 ]; then
     echo "== flumecal (benches/lammps.rs), 1 and 2 threads alternated, whole runs, $pairs pairs"
     ratios=()
     for ((k = 1; k <= pairs; k++)); do
         r=()
+        trip=
         for threads in 1 2; do
             out=$(cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" \
                 FLUMECAL_THREADS=$threads cargo bench --bench lammps 2>/dev/null | tail -1)
             r+=("$(echo "$out" | sed -n 's/.*wall_s=\([0-9.]*\).*/\1/p')")
+            trip=$(echo "$out" | sed -n 's/.*round_trip_ns=\([0-9,]*\).*/\1/p')
         done
         ratio=$(awk -v a="${r[0]}" -v b="${r[1]}" 'BEGIN { printf "%.2f", a / b }')
-        echo "pair $k: 1 thread ${r[0]} s, 2 threads ${r[1]} s: ${ratio}x"
+        echo "pair $k: 1 thread ${r[0]} s, 2 threads ${r[1]} s: ${ratio}x (core-to-core round trip before,after the 2-thread run: ${trip:-?} ns)"
         ratios+=("$ratio")
     done
     printf '%s\n' "${ratios[@]}" | sort -n | awk '{ v[NR] = $1 } END {
@@ -98,7 +104,7 @@ if [ "${INTERLEAVED:-yes}" != no ]; then
     echo "== flumecal (benches/lammps.rs, 1 and 2 threads in turns of 1000 steps, one process)"
     if (cd "$root" && FLUMECAL_LAMMPS_DIR="$tmp" FLUMECAL_LAMMPS_TEND="$tend" FLUMECAL_INTERLEAVE=2 \
         cargo bench --bench lammps >"$tmp/interleaved.out" 2>&1); then
-        grep '^interleaved' "$tmp/interleaved.out"
+        grep '^interleaved\|round trip' "$tmp/interleaved.out"
     else
         echo "the interleaved run failed:"; tail -20 "$tmp/interleaved.out"; exit 1
     fi

@@ -2,7 +2,8 @@
 //! bundled packing `data/packings/a19_s1.csv`, with the default contact law (Mindlin k_t).
 //! Prints particle-steps per second and wall seconds per simulated second on one and two
 //! threads, and the peak resident memory. `cargo bench --bench flume`
-//! (FLUMECAL_BENCH_TEND sets the simulated time).
+//! (FLUMECAL_BENCH_TEND sets the simulated time). On two threads it also prints the
+//! core-to-core round trip of a cache line before and after the run (see `common`).
 
 use flumecal::flume::Scene;
 use flumecal::packing;
@@ -10,18 +11,8 @@ use flumecal::simulate::{self, AreaProbe};
 use std::path::Path;
 use std::time::Instant;
 
-fn peak_memory_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines().find(|l| l.starts_with("VmHWM")).and_then(|l| {
-                l.split_whitespace()
-                    .nth(1)
-                    .and_then(|v| v.parse::<f64>().ok())
-            })
-        })
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
+mod common;
+use common::{core_round_trips, peak_rss_mb};
 
 fn main() {
     let t_end: f64 = std::env::var("FLUMECAL_BENCH_TEND")
@@ -39,10 +30,19 @@ fn main() {
         let (rate, per_second, area) = pool.install(|| {
             let mut sim = simulate::start(&scene, &packing).unwrap();
             let mut probe = AreaProbe::new(&scene, &sim);
+            let trip_before = (threads > 1).then(core_round_trips).flatten();
             let start = Instant::now();
             sim.run_until(t_end).unwrap();
             let particle_steps = sim.particle_steps;
             let wall = start.elapsed().as_secs_f64();
+            if let (Some(b), Some(a)) =
+                (trip_before, (threads > 1).then(core_round_trips).flatten())
+            {
+                println!(
+                    "  core-to-core round trip of a cache line: {:.0} ns before, {:.0} ns after",
+                    b.0, a.0
+                );
+            }
             println!(
                 "  {threads} thread(s), {}; {} rebuilds",
                 sim.timings,
@@ -58,5 +58,8 @@ fn main() {
             "flume/full-size-19deg {threads} thread(s): {rate:.3e} particle-steps/s, {per_second:.1} wall s per simulated s, A/A0({t_end} s) = {area:.4}"
         );
     }
-    println!("peak resident memory: {:.1} MB", peak_memory_mb());
+    println!(
+        "peak resident memory: {:.1} MB",
+        peak_rss_mb().unwrap_or(f64::NAN)
+    );
 }

@@ -10,8 +10,9 @@
 //! threads, default 1), FLUMECAL_LAMMPS_SKIN (Verlet skin as a fraction of D; default our
 //! engine's, 0.05; the peer's input uses 0.1, `neighbor 0.0016 bin`), FLUMECAL_INTERLEAVE (a
 //! thread count T: run the scene on one thread and on T side by side in one process, in turns
-//! of 1000 steps, and print both rates and their ratio instead). Run with
-//! `cargo bench --bench lammps`.
+//! of 1000 steps, and print both rates and their ratio instead). On more than one thread it
+//! also prints the core-to-core round trip of a cache line before and after the run (see
+//! `common`). Run with `cargo bench --bench lammps`.
 
 use flumecal::contact::{
     damping_ratio, oscillator_contact_time, ContactTable, PairKind, PairParams,
@@ -21,6 +22,9 @@ use nalgebra::Vector3;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+mod common;
+use common::{core_round_trips, peak_rss_mb};
 
 /// LAMMPS `in.model`: k_n (N/m), pair and wall gamma_n (1/s), k_t / k_n, gamma_t / gamma_n, mu.
 const KN: f64 = 1.05515e7;
@@ -172,11 +176,18 @@ fn fraction_in_reservoir(sim: &Simulation, n0: usize) -> f64 {
     n as f64 / n0 as f64
 }
 
-fn peak_rss_mb() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
+/// Prints the core-to-core round trips measured before and after a run (median and range of
+/// [`core_round_trips`]) and returns them as ` round_trip_ns=BEFORE,AFTER` for the
+/// machine-readable line (empty when not measured).
+fn print_round_trips(before: Option<(f64, f64, f64)>, after: Option<(f64, f64, f64)>) -> String {
+    let (Some(b), Some(a)) = (before, after) else {
+        return String::new();
+    };
+    println!(
+        "core-to-core round trip of a cache line: {:.0} ns before the run ({:.0}-{:.0}), {:.0} ns after ({:.0}-{:.0})",
+        b.0, b.1, b.2, a.0, a.1, a.2
+    );
+    format!(" round_trip_ns={:.0},{:.0}", b.0, a.0)
 }
 
 /// Runs the scene on one thread and on `threads` side by side in one process, in turns of
@@ -191,6 +202,7 @@ fn interleaved(dir: &Path, skin: f64, t_end: f64, threads: usize) {
     });
     let mut sims = [scene(dir, skin), scene(dir, skin)];
     let mut secs = [0.0; 2];
+    let trip_before = core_round_trips();
     let turn = 1000.0 * DT;
     let mut until = 0.0;
     while until < t_end - 0.5 * DT {
@@ -201,6 +213,7 @@ fn interleaved(dir: &Path, skin: f64, t_end: f64, threads: usize) {
             secs[k] += start.elapsed().as_secs_f64();
         }
     }
+    let trip_after = core_round_trips();
     assert!(
         sims[0].particles == sims[1].particles,
         "1 and {threads} threads ended in different states"
@@ -212,8 +225,9 @@ fn interleaved(dir: &Path, skin: f64, t_end: f64, threads: usize) {
         rate(1),
         rate(1) / rate(0)
     );
+    let trips = print_round_trips(trip_before, trip_after);
     println!(
-        "FLUMECAL_LAMMPS_INTERLEAVED threads={threads} wall_s={:.3},{:.3} ratio={:.3}",
+        "FLUMECAL_LAMMPS_INTERLEAVED threads={threads} wall_s={:.3},{:.3} ratio={:.3}{trips}",
         secs[0],
         secs[1],
         rate(1) / rate(0)
@@ -256,6 +270,8 @@ fn main() {
         );
         let mut checkpoints = vec![0.1, 0.2];
         checkpoints.retain(|&t| t <= t_end + 0.5 * DT);
+        // the two-thread figure follows how far apart the host put the two cores
+        let trip_before = (threads > 1).then(core_round_trips).flatten();
         let start = Instant::now();
         let mut fractions = Vec::new();
         let step = |sim: &mut Simulation, until: f64| {
@@ -267,6 +283,7 @@ fn main() {
         }
         step(&mut sim, t_end);
         let secs = start.elapsed().as_secs_f64();
+        let trip_after = (threads > 1).then(core_round_trips).flatten();
         let particle_steps = sim.particle_steps;
         let lammps = [(0.1, 0.926), (0.2, 0.799)];
         for (t, f) in &fractions {
@@ -291,8 +308,9 @@ fn main() {
         if let Some(mb) = peak_rss_mb() {
             println!("peak resident memory (VmHWM): {mb:.1} MB");
         }
+        let trips = print_round_trips(trip_before, trip_after);
         println!(
-            "FLUMECAL_LAMMPS_SCENE threads={threads} wall_s={secs:.3} particle_steps={particle_steps} particle_steps_per_s={:.4e}",
+            "FLUMECAL_LAMMPS_SCENE threads={threads} wall_s={secs:.3} particle_steps={particle_steps} particle_steps_per_s={:.4e}{trips}",
             particle_steps as f64 / secs
         );
     });

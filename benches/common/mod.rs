@@ -1,0 +1,73 @@
+//! Helpers shared by the benches: the peak resident memory, and the time a cache line takes
+//! to go from one core to another and back (which decides what two threads of one run gain).
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+/// Peak resident memory of this process so far (MB, VmHWM), where /proc tells it.
+#[allow(dead_code)]
+pub fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// A counter alone on its cache line (128 bytes: adjacent-line prefetch pairs them).
+#[repr(align(128))]
+struct Line(AtomicU64);
+
+/// Spins until `line` holds `value`, yielding now and then so that two threads sharing one
+/// CPU still finish.
+fn wait_for(line: &Line, value: u64) {
+    let mut spins = 0u32;
+    while line.0.load(Ordering::Acquire) != value {
+        spins += 1;
+        if spins % 4096 == 0 {
+            std::thread::yield_now();
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Round trip of a cache line between two threads (ns): this one writes a counter, the
+/// other sees it and answers on a second line, `rounds` times; the mean. None where the
+/// process may use fewer than two CPUs.
+///
+/// On a VM this moves with where the host puts the two virtual CPUs: on a Zen 2 host, 75-130
+/// ns when they share an L3 cache and 230-470 ns when they do not, changing within seconds.
+/// Every step of a two-thread run hands a few hundred lines from one core to the other, so
+/// the two-thread speed-up follows it; the benches print it next to their figures.
+pub fn core_round_trip_ns(rounds: u64) -> Option<f64> {
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) < 2 {
+        return None;
+    }
+    let (ping, pong) = (Line(AtomicU64::new(0)), Line(AtomicU64::new(0)));
+    let secs = std::thread::scope(|s| {
+        s.spawn(|| {
+            for i in 0..rounds {
+                wait_for(&ping, i + 1);
+                pong.0.store(i + 1, Ordering::Release);
+            }
+        });
+        let start = Instant::now();
+        for i in 0..rounds {
+            ping.0.store(i + 1, Ordering::Release);
+            wait_for(&pong, i + 1);
+        }
+        start.elapsed().as_secs_f64()
+    });
+    Some(secs / rounds as f64 * 1e9)
+}
+
+/// [`core_round_trip_ns`] over five windows of 20000 rounds: (median, lowest, highest) in
+/// ns, or None (see there).
+#[allow(dead_code)]
+pub fn core_round_trips() -> Option<(f64, f64, f64)> {
+    let mut t: Vec<f64> = (0..5)
+        .map(|_| core_round_trip_ns(20_000))
+        .collect::<Option<_>>()?;
+    t.sort_by(f64::total_cmp);
+    Some((t[2], t[0], t[4]))
+}
