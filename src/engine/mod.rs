@@ -170,6 +170,9 @@ pub struct Simulation {
     /// [`broadcast_parts`]).
     #[serde(skip)]
     block_cuts: Vec<usize>,
+    /// Room for the next pass's block cuts, compared with `block_cuts` before replacing them.
+    #[serde(skip)]
+    next_cuts: Vec<usize>,
     #[serde(skip)]
     slot_cuts: Vec<usize>,
     /// Per-sphere sums of gravity and the own-block pair forces, and of the pair torques,
@@ -250,6 +253,7 @@ impl Simulation {
             cross: Vec::new(),
             cross_len: Vec::new(),
             block_cuts: Vec::new(),
+            next_cuts: Vec::new(),
             slot_cuts: Vec::new(),
             planes: Vec::new(),
             sum_force: Vec::new(),
@@ -545,11 +549,25 @@ impl Simulation {
             // a new list (or a restart): which pairs hold a spring
             pairs::touch_masks(&self.layout, &nl.shear, &mut self.masks);
         }
-        self.layout.cuts(threads, &mut self.block_cuts);
+        // The members read the cuts in every pass: they are written only when they change
+        // (rarely), so that their cache lines stay shared (see `update_planes`).
+        self.layout.cuts(threads, &mut self.next_cuts);
+        if self.next_cuts != self.block_cuts {
+            std::mem::swap(&mut self.next_cuts, &mut self.block_cuts);
+        }
         let block_cuts = &self.block_cuts;
-        self.slot_cuts.clear();
-        self.slot_cuts
-            .extend(block_cuts.iter().map(|&b| (b * pairs::BLOCK).min(n)));
+        let slot_of = |b: usize| (b * pairs::BLOCK).min(n);
+        if self.slot_cuts.len() != block_cuts.len()
+            || self
+                .slot_cuts
+                .iter()
+                .zip(block_cuts)
+                .any(|(&s, &b)| s != slot_of(b))
+        {
+            self.slot_cuts.clear();
+            self.slot_cuts
+                .extend(block_cuts.iter().map(|&b| slot_of(b)));
+        }
         self.cross
             .resize(self.layout.cross_count(), pairs::Cross::default());
         self.cross_len.resize(self.layout.blocks(), [0; 2]);
@@ -560,14 +578,7 @@ impl Simulation {
             c.store(0, std::sync::atomic::Ordering::Relaxed);
         }
         let n_walls = self.walls.len().max(1);
-        self.planes.clear();
-        self.planes
-            .extend(self.walls.iter().enumerate().map(|(w, wall)| Plane {
-                origin: wall.origin,
-                normal: wall.normal,
-                floor: if wall.active { 0.0 } else { f64::INFINITY },
-                wall: w,
-            }));
+        update_planes(&mut self.planes, &self.walls);
         let Particles {
             position,
             velocity,
@@ -1604,6 +1615,49 @@ struct Plane {
     wall: usize,
 }
 
+impl Plane {
+    /// The plane of wall `w`.
+    fn of(w: usize, wall: &Wall) -> Self {
+        Plane {
+            origin: wall.origin,
+            normal: wall.normal,
+            floor: if wall.active { 0.0 } else { f64::INFINITY },
+            wall: w,
+        }
+    }
+
+    /// Whether the two planes are the same bit for bit.
+    fn same_bits(&self, other: &Plane) -> bool {
+        let bits = |p: &Plane| {
+            (
+                p.origin.map(f64::to_bits),
+                p.normal.map(f64::to_bits),
+                p.floor.to_bits(),
+                p.wall,
+            )
+        };
+        bits(self) == bits(other)
+    }
+}
+
+/// Makes `planes` those of `walls`, writing only the planes that changed. Every member of a
+/// pass reads them; on a machine whose two cores share no cache, a line written by one core
+/// costs the other a transfer of up to about 0.5 us when it next reads it, and the walls are
+/// mostly at rest.
+fn update_planes(planes: &mut Vec<Plane>, walls: &[Wall]) {
+    if planes.len() != walls.len() {
+        planes.clear();
+        planes.extend(walls.iter().enumerate().map(|(w, wall)| Plane::of(w, wall)));
+        return;
+    }
+    for (w, (plane, wall)) in planes.iter_mut().zip(walls).enumerate() {
+        let new = Plane::of(w, wall);
+        if !plane.same_bits(&new) {
+            *plane = new;
+        }
+    }
+}
+
 /// Inputs of the gather pass.
 struct Gather<'a> {
     walls: &'a [Wall],
@@ -2117,5 +2171,38 @@ impl Gather<'_> {
         let out = contact_force(&touch, self.contact.get(wall.kind), shear, self.dt);
         *f = add(*f, out.force);
         *t = add(*t, out.torque_first);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn planes_follow_the_walls_and_only_changed_ones_are_written() {
+        let mut walls = walls::closed_box([0.0; 3], [1.0, 2.0, 3.0]);
+        let mut planes = Vec::new();
+        update_planes(&mut planes, &walls);
+        let check = |planes: &[Plane], walls: &[Wall]| {
+            assert_eq!(planes.len(), walls.len());
+            for (w, (p, wall)) in planes.iter().zip(walls).enumerate() {
+                assert!(p.same_bits(&Plane::of(w, wall)), "plane {w}");
+            }
+        };
+        check(&planes, &walls);
+        // a wall that moves, one that stops acting, and a zero whose sign changes
+        walls[1].origin[1] = 2.5;
+        walls[3].active = false;
+        walls[4].origin[0] = -0.0;
+        let unchanged = planes[0];
+        update_planes(&mut planes, &walls);
+        check(&planes, &walls);
+        assert!(planes[0].same_bits(&unchanged));
+        assert_eq!(planes[3].floor, f64::INFINITY);
+        assert_eq!(planes[4].origin[0].to_bits(), (-0.0f64).to_bits());
+        // fewer walls: made anew
+        walls.pop();
+        update_planes(&mut planes, &walls);
+        check(&planes, &walls);
     }
 }

@@ -467,6 +467,7 @@ impl<'a> PairPass<'a> {
             *f = gravity_force(self.gravity, self.mass[lo + k]);
         }
         out.torque.fill([0.0; 3]);
+        reclaim_remote(out.cross, out.cross_len[0][1] as usize);
         let mut cross = CrossFill {
             part_end,
             local: 0,
@@ -591,6 +592,35 @@ impl<'a> PairPass<'a> {
                     out.cross[at] = entry;
                 }
             }
+        }
+    }
+}
+
+/// Entries of a block's remote list written beyond the last pass's count by
+/// [`reclaim_remote`] (the list's length changes a little from pass to pass).
+const RECLAIM_MARGIN: usize = 4;
+
+/// Takes back to this core the cache lines of the last `last_remote` (plus
+/// [`RECLAIM_MARGIN`]) entries of a block's cross-list room `cross`, before the block writes
+/// its remote list there again: one store of an entry's own `sphere` field per entry, in a
+/// burst, so that the lines' transfers overlap. The next part's member read those entries in
+/// the last pass, which took the lines to its core; the block's own stores of whole entries,
+/// spread over its pairs, would wait for them about one line at a time. On a Zen 2 VM whose
+/// two cores shared no cache (round trip 230-470 ns), rewriting 200 entries read by the other
+/// core took 4.7 us, and 1.2 + 0.5 us with such a burst first (0.4 us for entries the other
+/// core had not read); `prefetchw` did not help there. No-op for a block without remote
+/// entries last pass (every block on one thread).
+fn reclaim_remote(cross: &mut [Cross], last_remote: usize) {
+    if last_remote == 0 {
+        return;
+    }
+    let from = cross.len().saturating_sub(last_remote + RECLAIM_MARGIN);
+    for entry in &mut cross[from..] {
+        // SAFETY: both pointers come from `&mut entry.sphere`, valid and aligned; volatile,
+        // so that the store of the value just read is not dropped.
+        unsafe {
+            let sphere = std::ptr::addr_of_mut!(entry.sphere);
+            std::ptr::write_volatile(sphere, std::ptr::read_volatile(sphere));
         }
     }
 }
@@ -880,6 +910,35 @@ mod tests {
     use crate::engine::state::{scale, Particles, Records};
     use crate::flume::Scene;
     use crate::rng::SplitMix64 as Rng;
+
+    #[test]
+    fn reclaiming_remote_entries_leaves_every_entry_as_it_was() {
+        let entries: Vec<Cross> = (0..10)
+            .map(|k| Cross {
+                sphere: 100 + k,
+                force: [k as f64, -0.0, 1.5],
+                torque: [0.25, k as f64 * 3.0, -2.0],
+            })
+            .collect();
+        let bits = |v: &[Cross]| {
+            v.iter()
+                .map(|c| {
+                    (
+                        c.sphere,
+                        c.force.map(f64::to_bits),
+                        c.torque.map(f64::to_bits),
+                    )
+                })
+                .collect::<Vec<_>>()
+        };
+        // none, some, and more than the room (margin included)
+        for last_remote in [0, 3, 6, 10, 50] {
+            let mut room = entries.clone();
+            reclaim_remote(&mut room, last_remote);
+            assert_eq!(bits(&room), bits(&entries), "last_remote {last_remote}");
+        }
+        reclaim_remote(&mut [], 5);
+    }
 
     fn params(mindlin: bool) -> PairParams {
         let mut model = ContactModel::default();

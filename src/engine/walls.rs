@@ -85,9 +85,14 @@ impl Wall {
         )
     }
 
-    /// Moves the wall by its velocity over `dt` (s).
+    /// Moves the wall by its velocity over `dt` (s). The origin is written only when its bits
+    /// change: the threads of a pass read the walls, and a write (even of the same value)
+    /// would take their cache line to this core every step.
     pub fn advance(&mut self, dt: f64) {
-        self.origin = add(self.origin, scale(self.velocity, dt));
+        let moved = add(self.origin, scale(self.velocity, dt));
+        if moved.map(f64::to_bits) != self.origin.map(f64::to_bits) {
+            self.origin = moved;
+        }
     }
 }
 
@@ -121,5 +126,24 @@ mod tests {
             assert!(w.plane_distance(centre) > 0.0, "{} faces outwards", w.name);
             assert!(w.covers(centre), "{} does not cover the centre", w.name);
         }
+    }
+
+    #[test]
+    fn a_wall_moves_by_its_velocity_and_keeps_its_bits_at_rest() {
+        let mut walls = closed_box([-0.0, 0.0, 0.0], [1.0, 2.0, 3.0]);
+        let (moving, resting) = walls.split_at_mut(1);
+        moving[0].velocity = [0.5, 0.0, -1.0];
+        moving[0].advance(0.1);
+        assert_eq!(moving[0].origin, [-0.0 + 0.05, 0.0, -0.1]);
+        // at rest: x + 0 dt is x, but -0.0 + 0.0 is +0.0, as a written sum would give
+        let x_min = &mut resting[1];
+        assert_eq!(x_min.origin[0].to_bits(), (-0.0f64).to_bits());
+        let before = x_min.origin;
+        x_min.advance(0.1);
+        assert_eq!(x_min.origin[0].to_bits(), 0.0f64.to_bits());
+        assert_eq!(x_min.origin[1..], before[1..]);
+        let settled = x_min.origin.map(f64::to_bits);
+        x_min.advance(0.1);
+        assert_eq!(x_min.origin.map(f64::to_bits), settled);
     }
 }
