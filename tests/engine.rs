@@ -477,6 +477,76 @@ fn same_result_on_one_to_four_threads_and_twice() {
     }
 }
 
+/// The bits of every centre, velocity and spin (`==` on f64 would take -0.0 for +0.0).
+fn state_bits(p: &Particles) -> Vec<u64> {
+    [&p.position, &p.velocity, &p.spin]
+        .iter()
+        .flat_map(|v| v.iter().flatten().map(|x| x.to_bits()))
+        .collect()
+}
+
+/// 1500 spheres thrown at 6 m/s at the +x wall of a box while that wall slides up out of the way
+/// (a gate opening at 20 m/s) and the -x wall pushes them at 8 m/s, the spheres that pass x =
+/// 0.31 m removed: none is left behind the piston, and the bits are the same on one thread
+/// and on two. On two threads the members read the walls, their planes and the
+/// cuts, which the leader writes only when they change (a moving wall every step, the cuts
+/// when the spheres' count or their work changes), and remote cross lists are reclaimed.
+#[test]
+fn a_moving_gate_and_removed_spheres_give_the_same_bits_on_one_and_two_threads() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let (lo, hi) = ([0.0; 3], [0.3, 0.4, 0.15]);
+            let mut particles = random_spheres(1500, lo, hi, 9);
+            for v in &mut particles.velocity {
+                v[0] += 6.0;
+            }
+            let mut walls = closed_box(lo, hi);
+            assert_eq!(walls[3].name, "x_max");
+            walls[3].velocity = [0.0, 20.0, 0.0];
+            // and the -x wall follows them as a piston, along its normal
+            assert_eq!(walls[2].name, "x_min");
+            walls[2].velocity = [8.0, 0.0, 0.0];
+            let settings = EngineSettings {
+                keep_region: Some([[-1.0; 3], [0.31, 1.0, 1.0]]),
+                ..settings(2e-6, [0.0, -9.81, 0.0])
+            };
+            let mut s = Simulation::new(particles, walls, table(0.9, [0.3; 3]), settings).unwrap();
+            s.run_steps(6000).unwrap();
+            // no sphere left behind the piston (the overlap stays far below a radius)
+            let piston = s.walls[2].origin[0];
+            let behind = s
+                .particles
+                .position
+                .iter()
+                .filter(|p| p[0] < piston + 0.5 * RADIUS);
+            assert_eq!(
+                behind.count(),
+                0,
+                "spheres behind the piston at x = {piston}"
+            );
+            (
+                state_bits(&s.particles),
+                s.removed.clone(),
+                s.walls[3].origin,
+            )
+        })
+    };
+    let (one, removed, gate) = run(1);
+    assert!(
+        removed.len() > 50,
+        "only {} spheres left the box",
+        removed.len()
+    );
+    assert!((gate[1] - 0.24).abs() < 1e-9, "the gate is at {gate:?}");
+    let (two, removed_two, _) = run(2);
+    assert_eq!(removed, removed_two, "removals differ on two threads");
+    assert!(one == two, "one and two threads end in different bits");
+}
+
 /// A thread that has finished its spheres gathers those another has not got to yet; with
 /// one member held back 200 us every step, the other takes its chunks, and the result is
 /// that of one thread.

@@ -32,7 +32,9 @@ fn wait_for(line: &Line, value: u64) {
 }
 
 /// Round trip of a cache line between two threads (ns): this one writes a counter, the
-/// other sees it and answers on a second line, `rounds` times; the mean. None where the
+/// other sees it and answers on a second line, `rounds` times after a first untimed one;
+/// the mean. The threads are not pinned: on a machine with more than two CPUs it measures
+/// whichever two the scheduler gives them. None where the
 /// process may use fewer than two CPUs.
 ///
 /// On a VM this moves with where the host puts the two virtual CPUs: on a Zen 2 host, 75-130
@@ -46,15 +48,19 @@ pub fn core_round_trip_ns(rounds: u64) -> Option<f64> {
     let (ping, pong) = (Line(AtomicU64::new(0)), Line(AtomicU64::new(0)));
     let secs = std::thread::scope(|s| {
         s.spawn(|| {
-            for i in 0..rounds {
+            for i in 0..=rounds {
                 wait_for(&ping, i + 1);
                 pong.0.store(i + 1, Ordering::Release);
             }
         });
-        let start = Instant::now();
-        for i in 0..rounds {
+        // round 0 waits for the other thread to be running; it is not timed
+        let mut start = Instant::now();
+        for i in 0..=rounds {
             ping.0.store(i + 1, Ordering::Release);
             wait_for(&pong, i + 1);
+            if i == 0 {
+                start = Instant::now();
+            }
         }
         start.elapsed().as_secs_f64()
     });

@@ -2179,7 +2179,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn planes_follow_the_walls_and_only_changed_ones_are_written() {
+    fn planes_follow_the_walls_bit_for_bit() {
         let mut walls = walls::closed_box([0.0; 3], [1.0, 2.0, 3.0]);
         let mut planes = Vec::new();
         update_planes(&mut planes, &walls);

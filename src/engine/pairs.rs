@@ -609,15 +609,18 @@ const RECLAIM_MARGIN: usize = 4;
 /// two cores shared no cache (round trip 230-470 ns), rewriting 200 entries read by the other
 /// core took 4.7 us, and 1.2 + 0.5 us with such a burst first (0.4 us for entries the other
 /// core had not read); `prefetchw` did not help there. No-op for a block without remote
-/// entries last pass (every block on one thread).
+/// entries last pass (every block on one thread, but for one pass after the thread count
+/// changes, whose rewrites change nothing). The count is a hint: after a rebuild it is
+/// that of the old layout, and it is cut to the room.
 fn reclaim_remote(cross: &mut [Cross], last_remote: usize) {
     if last_remote == 0 {
         return;
     }
     let from = cross.len().saturating_sub(last_remote + RECLAIM_MARGIN);
     for entry in &mut cross[from..] {
-        // SAFETY: both pointers come from `&mut entry.sphere`, valid and aligned; volatile,
-        // so that the store of the value just read is not dropped.
+        // SAFETY: the pointer comes from `&mut entry.sphere` (valid, aligned, initialized,
+        // and this thread's alone); volatile, so that the store of the value just read is
+        // not dropped.
         unsafe {
             let sphere = std::ptr::addr_of_mut!(entry.sphere);
             std::ptr::write_volatile(sphere, std::ptr::read_volatile(sphere));

@@ -134,14 +134,21 @@ mod tests {
         let (moving, resting) = walls.split_at_mut(1);
         moving[0].velocity = [0.5, 0.0, -1.0];
         moving[0].advance(0.1);
-        assert_eq!(moving[0].origin, [-0.0 + 0.05, 0.0, -0.1]);
+        let want: [f64; 3] = [-0.0 + 0.05, 0.0, -0.1];
+        assert_eq!(moving[0].origin.map(f64::to_bits), want.map(f64::to_bits));
         // at rest: x + 0 dt is x, but -0.0 + 0.0 is +0.0, as a written sum would give
         let x_min = &mut resting[1];
         assert_eq!(x_min.origin[0].to_bits(), (-0.0f64).to_bits());
         let before = x_min.origin;
         x_min.advance(0.1);
         assert_eq!(x_min.origin[0].to_bits(), 0.0f64.to_bits());
-        assert_eq!(x_min.origin[1..], before[1..]);
+        assert_eq!(
+            x_min.origin[1..]
+                .iter()
+                .map(|x| x.to_bits())
+                .collect::<Vec<_>>(),
+            before[1..].iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+        );
         let settled = x_min.origin.map(f64::to_bits);
         x_min.advance(0.1);
         assert_eq!(x_min.origin.map(f64::to_bits), settled);
