@@ -12,7 +12,7 @@ use std::path::Path;
 use std::time::Instant;
 
 mod common;
-use common::{core_round_trips, peak_rss_mb};
+use common::{core_round_trips, peak_rss_mb, print_round_trips};
 
 fn main() {
     let t_end: f64 = std::env::var("FLUMECAL_BENCH_TEND")
@@ -30,19 +30,12 @@ fn main() {
         let (rate, per_second, area) = pool.install(|| {
             let mut sim = simulate::start(&scene, &packing).unwrap();
             let mut probe = AreaProbe::new(&scene, &sim);
-            let trip_before = (threads > 1).then(core_round_trips).flatten();
+            let trip_before = core_round_trips(threads);
             let start = Instant::now();
             sim.run_until(t_end).unwrap();
             let particle_steps = sim.particle_steps;
             let wall = start.elapsed().as_secs_f64();
-            if let (Some(b), Some(a)) =
-                (trip_before, (threads > 1).then(core_round_trips).flatten())
-            {
-                println!(
-                    "  core-to-core round trip of a cache line: {:.0} ns before, {:.0} ns after",
-                    b.0, a.0
-                );
-            }
+            print_round_trips("  ", trip_before, core_round_trips(threads));
             println!(
                 "  {threads} thread(s), {}; {} rebuilds",
                 sim.timings,

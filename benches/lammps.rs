@@ -24,7 +24,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 mod common;
-use common::{core_round_trips, peak_rss_mb};
+use common::{core_round_trips, peak_rss_mb, print_round_trips};
 
 /// LAMMPS `in.model`: k_n (N/m), pair and wall gamma_n (1/s), k_t / k_n, gamma_t / gamma_n, mu.
 const KN: f64 = 1.05515e7;
@@ -176,20 +176,6 @@ fn fraction_in_reservoir(sim: &Simulation, n0: usize) -> f64 {
     n as f64 / n0 as f64
 }
 
-/// Prints the core-to-core round trips measured before and after a run (median and range of
-/// [`core_round_trips`]) and returns them as ` round_trip_ns=BEFORE,AFTER` for the
-/// machine-readable line (empty when not measured).
-fn print_round_trips(before: Option<(f64, f64, f64)>, after: Option<(f64, f64, f64)>) -> String {
-    let (Some(b), Some(a)) = (before, after) else {
-        return String::new();
-    };
-    println!(
-        "core-to-core round trip of a cache line: {:.0} ns before the run ({:.0}-{:.0}), {:.0} ns after ({:.0}-{:.0})",
-        b.0, b.1, b.2, a.0, a.1, a.2
-    );
-    format!(" round_trip_ns={:.0},{:.0}", b.0, a.0)
-}
-
 /// Runs the scene on one thread and on `threads` side by side in one process, in turns of
 /// 1000 steps, so that both see the same spells of a noisy machine; checks that they end in
 /// the same state and prints both rates and their ratio.
@@ -202,7 +188,7 @@ fn interleaved(dir: &Path, skin: f64, t_end: f64, threads: usize) {
     });
     let mut sims = [scene(dir, skin), scene(dir, skin)];
     let mut secs = [0.0; 2];
-    let trip_before = core_round_trips();
+    let trip_before = core_round_trips(threads);
     let turn = 1000.0 * DT;
     let mut until = 0.0;
     while until < t_end - 0.5 * DT {
@@ -213,7 +199,7 @@ fn interleaved(dir: &Path, skin: f64, t_end: f64, threads: usize) {
             secs[k] += start.elapsed().as_secs_f64();
         }
     }
-    let trip_after = core_round_trips();
+    let trip_after = core_round_trips(threads);
     assert!(
         sims[0].particles == sims[1].particles,
         "1 and {threads} threads ended in different states"
@@ -225,7 +211,7 @@ fn interleaved(dir: &Path, skin: f64, t_end: f64, threads: usize) {
         rate(1),
         rate(1) / rate(0)
     );
-    let trips = print_round_trips(trip_before, trip_after);
+    let trips = print_round_trips("", trip_before, trip_after);
     println!(
         "FLUMECAL_LAMMPS_INTERLEAVED threads={threads} wall_s={:.3},{:.3} ratio={:.3}{trips}",
         secs[0],
@@ -271,7 +257,7 @@ fn main() {
         let mut checkpoints = vec![0.1, 0.2];
         checkpoints.retain(|&t| t <= t_end + 0.5 * DT);
         // the two-thread figure follows how far apart the host put the two cores
-        let trip_before = (threads > 1).then(core_round_trips).flatten();
+        let trip_before = core_round_trips(threads);
         let start = Instant::now();
         let mut fractions = Vec::new();
         let step = |sim: &mut Simulation, until: f64| {
@@ -283,7 +269,7 @@ fn main() {
         }
         step(&mut sim, t_end);
         let secs = start.elapsed().as_secs_f64();
-        let trip_after = (threads > 1).then(core_round_trips).flatten();
+        let trip_after = core_round_trips(threads);
         let particle_steps = sim.particle_steps;
         let lammps = [(0.1, 0.926), (0.2, 0.799)];
         for (t, f) in &fractions {
@@ -308,7 +294,7 @@ fn main() {
         if let Some(mb) = peak_rss_mb() {
             println!("peak resident memory (VmHWM): {mb:.1} MB");
         }
-        let trips = print_round_trips(trip_before, trip_after);
+        let trips = print_round_trips("", trip_before, trip_after);
         println!(
             "FLUMECAL_LAMMPS_SCENE threads={threads} wall_s={secs:.3} particle_steps={particle_steps} particle_steps_per_s={:.4e}{trips}",
             particle_steps as f64 / secs

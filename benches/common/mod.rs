@@ -5,7 +5,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 /// Peak resident memory of this process so far (MB, VmHWM), where /proc tells it.
-#[allow(dead_code)]
 pub fn peak_rss_mb() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
@@ -68,12 +67,33 @@ pub fn core_round_trip_ns(rounds: u64) -> Option<f64> {
 }
 
 /// [`core_round_trip_ns`] over five windows of 20000 rounds: (median, lowest, highest) in
-/// ns, or None (see there).
-#[allow(dead_code)]
-pub fn core_round_trips() -> Option<(f64, f64, f64)> {
+/// ns, for a run on `threads` threads (None on one thread, which hands nothing over, and
+/// where the process may use fewer than two CPUs).
+pub fn core_round_trips(threads: usize) -> Option<(f64, f64, f64)> {
+    if threads < 2 {
+        return None;
+    }
     let mut t: Vec<f64> = (0..5)
         .map(|_| core_round_trip_ns(20_000))
         .collect::<Option<_>>()?;
     t.sort_by(f64::total_cmp);
     Some((t[2], t[0], t[4]))
+}
+
+/// Prints the round trips measured before and after a run (median and range, see
+/// [`core_round_trips`]) after `indent`, and returns them as ` round_trip_ns=BEFORE,AFTER`
+/// for a machine-readable line (empty when either was not measured).
+pub fn print_round_trips(
+    indent: &str,
+    before: Option<(f64, f64, f64)>,
+    after: Option<(f64, f64, f64)>,
+) -> String {
+    let (Some(b), Some(a)) = (before, after) else {
+        return String::new();
+    };
+    println!(
+        "{indent}core-to-core round trip of a cache line: {:.0} ns before the run ({:.0}-{:.0}), {:.0} ns after ({:.0}-{:.0})",
+        b.0, b.1, b.2, a.0, a.1, a.2
+    );
+    format!(" round_trip_ns={:.0},{:.0}", b.0, a.0)
 }

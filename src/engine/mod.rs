@@ -556,17 +556,10 @@ impl Simulation {
             std::mem::swap(&mut self.next_cuts, &mut self.block_cuts);
         }
         let block_cuts = &self.block_cuts;
-        let slot_of = |b: usize| (b * pairs::BLOCK).min(n);
-        if self.slot_cuts.len() != block_cuts.len()
-            || self
-                .slot_cuts
-                .iter()
-                .zip(block_cuts)
-                .any(|(&s, &b)| s != slot_of(b))
-        {
+        let slot_cuts = block_cuts.iter().map(|&b| (b * pairs::BLOCK).min(n));
+        if !self.slot_cuts.iter().copied().eq(slot_cuts.clone()) {
             self.slot_cuts.clear();
-            self.slot_cuts
-                .extend(block_cuts.iter().map(|&b| slot_of(b)));
+            self.slot_cuts.extend(slot_cuts);
         }
         self.cross
             .resize(self.layout.cross_count(), pairs::Cross::default());
