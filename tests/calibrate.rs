@@ -180,3 +180,39 @@ fn blown_up_candidates_are_recorded_as_failed_and_the_calibration_finishes() {
     assert!(failed[0].errors[0].contains("numerical failure"));
     assert_eq!(r.best.friction[0], 0.2);
 }
+
+#[test]
+fn missing_packings_are_filled_with_the_scenes_friction_and_a_missing_packing_dir_is_refused() {
+    let search = || Search {
+        grid_levels: [1, 1, 1],
+        nelder_mead_starts: 0,
+        max_evaluations: 1,
+        window_end: Some(0.05),
+        ..Default::default()
+    };
+    let bounds = || Bounds {
+        f_ss: [0.3, 0.3],
+        f_sb: [0.3, 0.3],
+        f_sw: [0.1, 0.1],
+    };
+    let runner = LocalPool::new(0).unwrap();
+    let mut cfg = config(search(), bounds());
+    cfg.packing_dir = Some(fixture().join("no-such-folder"));
+    let err = calibrate(cfg, &fixture().join("no-dir"), &runner, true).unwrap_err();
+    let message = err.to_string();
+    assert!(
+        message.contains("packing_dir") && message.contains("no such folder"),
+        "{message}"
+    );
+    // no packing folder: the calibration fills its packing, with the scene's own friction
+    // as `packing::fill` (and `flumecal fill`) does, so it equals the fixture's
+    let mut cfg = config(search(), bounds());
+    cfg.packing_dir = None;
+    cfg.targets.truncate(1);
+    let out = fixture().join("filled");
+    calibrate(cfg, &out, &runner, true).unwrap();
+    let name = format!("packings/a{}_s1.csv", ANGLES[0]);
+    let filled = std::fs::read_to_string(out.join(&name)).unwrap();
+    let expected = std::fs::read_to_string(fixture().join(&name)).unwrap();
+    assert!(filled == expected, "{name} differs from packing::fill's");
+}

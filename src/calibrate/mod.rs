@@ -294,6 +294,12 @@ pub fn calibrate(
 /// The packing of each (seed, target): read from `packing_dir` or `<out>/packings`, else filled.
 fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Packings> {
     let cfg = &p.config;
+    if let Some(dir) = cfg.packing_dir.as_ref().filter(|d| !d.is_dir()) {
+        return Err(Error::config(
+            "packing_dir",
+            format!("{}: no such folder", dir.display()),
+        ));
+    }
     let mut all = Vec::new();
     let dirs: Vec<PathBuf> = cfg
         .packing_dir
@@ -304,7 +310,10 @@ fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Pac
     for &seed in &cfg.packing_seeds {
         let mut row = Vec::new();
         for t in &cfg.targets {
-            let scene = scene_for(cfg, t.angle, [0.0; 3]);
+            // filled with the scene's own friction, as `flumecal fill` does (the bundled
+            // packings too): without friction the pour bounces over the reservoir's walls
+            let mut scene = cfg.scene.clone();
+            scene.angle = t.angle;
             let name = format!("a{}_s{seed}.csv", t.angle);
             let found = dirs.iter().map(|d| d.join(&name)).find(|f| f.exists());
             let packing = match found {
