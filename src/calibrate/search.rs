@@ -54,6 +54,9 @@ pub const SIMPLEX_STEP: f64 = 0.8;
 struct Problem<'a> {
     cost: &'a dyn Fn([f64; 3]) -> Option<f64>,
     bounds: [[f64; 2]; 3],
+    /// The costs of the initial simplex's vertices, evaluated before argmin starts and
+    /// handed to it (once each, in order) when its set-up asks for them.
+    first: std::cell::RefCell<std::collections::VecDeque<([f64; 3], f64)>>,
 }
 
 impl CostFunction for Problem<'_> {
@@ -61,11 +64,18 @@ impl CostFunction for Problem<'_> {
     type Output = f64;
 
     fn cost(&self, u: &Vec<f64>) -> Result<f64, ArgminError> {
+        let f = point(u, self.bounds);
+        let mut first = self.first.borrow_mut();
+        if let Some(&(known, cost)) = first.front() {
+            if known.map(f64::to_bits) == f.map(f64::to_bits) {
+                first.pop_front();
+                return Ok(cost);
+            }
+        }
         // `None` ends the search (evaluation budget spent or interrupted); argmin stops on the
         // error. Failed runs come back as a finite penalty, never NaN or infinity, which
         // argmin's Nelder-Mead cannot handle.
-        (self.cost)(point(u, self.bounds))
-            .ok_or_else(|| ArgminError::msg("evaluation budget spent"))
+        (self.cost)(f).ok_or_else(|| ArgminError::msg("search stopped"))
     }
 }
 
@@ -90,10 +100,24 @@ pub fn nelder_mead(
         };
         simplex.push(v);
     }
+    // The vertices are evaluated here rather than in argmin's set-up, which panics when a
+    // cost fails (as when the search is stopped, by an interrupt or the budget).
+    let mut first = std::collections::VecDeque::new();
+    for v in &simplex {
+        let f = point(v, bounds);
+        match cost(f) {
+            Some(c) => first.push_back((f, c)),
+            None => return 0,
+        }
+    }
     let Ok(solver) = NelderMead::new(simplex).with_sd_tolerance(tolerance) else {
         return 0;
     };
-    let problem = Problem { cost, bounds };
+    let problem = Problem {
+        cost,
+        bounds,
+        first: std::cell::RefCell::new(first),
+    };
     match Executor::new(problem, solver)
         .configure(|s| s.max_iters(iterations))
         .run()
@@ -166,5 +190,35 @@ mod tests {
         };
         nelder_mead([0.2, 0.2, 0.2], [[0.1, 0.5]; 3], 100, 1e-9, &cost);
         assert_eq!(n.get(), 6);
+    }
+
+    #[test]
+    fn stopping_within_the_first_simplex_ends_the_search_without_panic() {
+        // the initial simplex has four vertices; the third evaluation stops the search
+        let n = std::cell::Cell::new(0);
+        let cost = |_f: [f64; 3]| {
+            n.set(n.get() + 1);
+            (n.get() < 3).then_some(1.0 / n.get() as f64)
+        };
+        let iterations = nelder_mead([0.2, 0.2, 0.2], [[0.1, 0.5]; 3], 100, 1e-9, &cost);
+        assert_eq!((n.get(), iterations), (3, 0));
+    }
+
+    #[test]
+    fn the_first_simplex_is_evaluated_once_each_vertex() {
+        // every point the search asks for is new: the vertices are not evaluated twice
+        let seen = std::cell::RefCell::new(Vec::new());
+        let cost = |f: [f64; 3]| {
+            let bits = f.map(f64::to_bits);
+            assert!(!seen.borrow().contains(&bits), "{f:?} evaluated twice");
+            seen.borrow_mut().push(bits);
+            Some((0..3).map(|k| (f[k] - 0.3).powi(2)).sum::<f64>())
+        };
+        nelder_mead([0.2, 0.4, 0.2], [[0.1, 0.5]; 3], 3, 1e-14, &cost);
+        assert!(
+            seen.borrow().len() >= 5,
+            "{} evaluations",
+            seen.borrow().len()
+        );
     }
 }
