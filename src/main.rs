@@ -121,7 +121,7 @@ enum Command {
         /// Output folder: evaluations, packings, report.json, plots. Rerun to resume.
         #[arg(long)]
         out: PathBuf,
-        /// Worker threads (0 = one per core), overriding the config.
+        /// Worker threads (0 = one per core; at most the number of cores), overriding the config.
         #[arg(long)]
         workers: Option<usize>,
         /// Folder of ready packings `a{angle}_s{seed}.csv` (e.g. data/packings), overriding the config.

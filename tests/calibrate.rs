@@ -216,3 +216,57 @@ fn missing_packings_are_filled_with_the_scenes_friction_and_a_missing_packing_di
     let expected = std::fs::read_to_string(fixture().join(&name)).unwrap();
     assert!(filled == expected, "{name} differs from packing::fill's");
 }
+
+/// Counts the runs in flight and the most seen at once.
+#[derive(Default)]
+struct InFlight {
+    now: std::sync::atomic::AtomicUsize,
+    most: std::sync::atomic::AtomicUsize,
+}
+
+impl RunObserver for InFlight {
+    fn started(&self, _index: usize, _job: &Job) {
+        use std::sync::atomic::Ordering::SeqCst;
+        let now = self.now.fetch_add(1, SeqCst) + 1;
+        self.most.fetch_max(now, SeqCst);
+    }
+    fn finished(&self, _index: usize, _job: &Job, _result: &RunResult) {
+        self.now.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+#[test]
+fn a_pool_runs_at_most_its_workers_at_once_and_refuses_more_workers_than_cores() {
+    let mut s = scene();
+    s.angle = ANGLES[0];
+    let path = fixture().join(format!("packings/a{}_s1.csv", ANGLES[0]));
+    let packing = std::sync::Arc::new(packing::read(&path, &s).unwrap());
+    let jobs: Vec<Job> = [0.2, 0.3, 0.4]
+        .iter()
+        .map(|&f_ss| Job {
+            scene: s.clone().with_friction([f_ss, 0.3, 0.1]).unwrap(),
+            packing: packing.clone(),
+            packing_key: "fixture".into(),
+            times: vec![0.0, 0.01, 0.02],
+            measured: vec![1.0; 3],
+            stop_above: f64::INFINITY,
+        })
+        .collect();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for workers in [1, cores] {
+        let observer = InFlight::default();
+        let results = LocalPool::new(workers).unwrap().run_batch(&jobs, &observer);
+        let most = observer.most.into_inner();
+        assert!(most <= workers, "{most} runs at once on {workers} workers");
+        // in the jobs' order, each complete
+        for (job, r) in jobs.iter().zip(&results) {
+            assert_eq!(r.key, job.key());
+            assert!(r.complete && r.simulated.len() == 3, "{r:?}");
+        }
+    }
+    let err = LocalPool::new(cores + 1).unwrap_err().to_string();
+    assert!(
+        err.contains("search.workers") && err.contains("cores"),
+        "{err}"
+    );
+}

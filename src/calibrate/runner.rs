@@ -154,44 +154,83 @@ pub trait Runner: Sync {
 /// A local parallel pool: one DEM run per worker thread.
 #[derive(Debug)]
 pub struct LocalPool {
-    pool: rayon::ThreadPool,
+    /// Worker threads (at least 1).
+    workers: usize,
 }
 
 impl LocalPool {
-    /// A pool of `workers` threads (0 = one per core).
+    /// A pool of `workers` threads (0 = one per core); more than the machine's cores is an
+    /// error (DEM runs on shared cores only slow each other down).
     pub fn new(workers: usize) -> Result<Self> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(workers)
-            .build()
-            .map_err(|e| Error::config("search.workers", e.to_string()))?;
-        Ok(LocalPool { pool })
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if workers > cores {
+            return Err(Error::config(
+                "search.workers",
+                format!(
+                    "{workers} workers, but this machine has {cores} cores: use at most \
+                     {cores} (0 = one per core)"
+                ),
+            ));
+        }
+        Ok(LocalPool {
+            workers: if workers == 0 { cores } else { workers },
+        })
+    }
+
+    /// Worker threads of this pool.
+    pub fn workers(&self) -> usize {
+        self.workers
     }
 }
 
 impl Runner for LocalPool {
     fn run_batch(&self, jobs: &[Job], observer: &dyn RunObserver) -> Vec<RunResult> {
-        use rayon::prelude::*;
-        // runs are the unit of parallelism; each run gets a pool of its own with its share of
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        // runs are the unit of parallelism: one thread per run at a time, each taking the
+        // next job when done, and each run gets a rayon pool of its own with its share of
         // the workers (all of them for a lone Nelder-Mead evaluation), so that the parallel
-        // passes of one run never wait on a thread busy with another run; a run's numbers do
-        // not depend on how many threads it gets
-        let per_run = (self.pool.current_num_threads() / jobs.len().max(1)).max(1);
-        self.pool.install(|| {
-            jobs.par_iter()
-                .enumerate()
-                .with_max_len(1)
-                .map(|(index, job)| {
-                    observer.started(index, job);
-                    let r = match rayon::ThreadPoolBuilder::new().num_threads(per_run).build() {
-                        Ok(own) => own.install(|| execute(job)),
-                        // no thread to spare: run on this worker, correct if slower
-                        Err(_) => execute(job),
-                    };
-                    observer.finished(index, job, &r);
-                    r
-                })
-                .collect()
-        })
+        // passes of one run never wait on a thread busy with another run. Plain threads,
+        // not a rayon pool: a rayon worker waiting on another pool takes further jobs
+        // meanwhile, which ran more runs at once than there are workers. A run's numbers
+        // do not depend on how many threads it gets.
+        let threads = self.workers.min(jobs.len()).max(1);
+        let per_run = (self.workers / jobs.len().max(1)).max(1);
+        let next = AtomicUsize::new(0);
+        let run_jobs = || {
+            let mut done = Vec::new();
+            loop {
+                let index = next.fetch_add(1, Ordering::Relaxed);
+                let Some(job) = jobs.get(index) else {
+                    return done;
+                };
+                observer.started(index, job);
+                let r = match rayon::ThreadPoolBuilder::new().num_threads(per_run).build() {
+                    Ok(own) => own.install(|| execute(job)),
+                    // no thread to spare: run on this thread, correct if slower
+                    Err(_) => execute(job),
+                };
+                observer.finished(index, job, &r);
+                done.push((index, r));
+            }
+        };
+        let mut results: Vec<Option<RunResult>> = (0..jobs.len()).map(|_| None).collect();
+        std::thread::scope(|scope| {
+            let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(run_jobs)).collect();
+            let mut all = run_jobs();
+            for h in helpers {
+                match h.join() {
+                    Ok(done) => all.extend(done),
+                    Err(panic) => std::panic::resume_unwind(panic),
+                }
+            }
+            for (index, r) in all {
+                results[index] = Some(r);
+            }
+        });
+        results
+            .into_iter()
+            .map(|r| r.expect("every job run once"))
+            .collect()
     }
 }
 
