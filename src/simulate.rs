@@ -229,6 +229,8 @@ impl ForwardOptions {
         if let Some(v) = self.vtk_interval {
             t.extend(time_grid(v, self.until));
         }
+        // the end itself, also off the grids
+        t.push(self.until);
         t.retain(|&x| x <= self.until + 1e-12);
         t.sort_by(f64::total_cmp);
         t.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
@@ -388,7 +390,8 @@ pub fn run_forward(
         bar.set_position((t * 1000.0).round() as u64);
         let on_grid =
             |interval: Option<f64>| interval.is_some_and(|v| is_at(t, (t / v).round() * v, half));
-        if on_grid(Some(options.sample_interval))
+        // A/A0 on its grid and at the end
+        if (on_grid(Some(options.sample_interval)) || is_at(t, options.until, half))
             && samples.last().is_none_or(|s| s.time + half < t)
         {
             let mut s = probe.sample(sim);

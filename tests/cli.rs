@@ -344,7 +344,7 @@ fn simulate_takes_the_friction_from_a_calibration_report() {
         "--report",
         report.to_str().unwrap(),
         "--until",
-        "0.01",
+        "0.007",
         "--no-frames",
         "--out",
         out.to_str().unwrap(),
@@ -357,6 +357,13 @@ fn simulate_takes_the_friction_from_a_calibration_report() {
     assert_eq!(pairs["sphere_sphere"]["friction"], 0.31);
     assert_eq!(pairs["sphere_base"]["friction"], 0.21);
     assert_eq!(pairs["sphere_wall"]["friction"], 0.11);
+    // the run ends at --until, off the 5 ms sample grid too, with a last sample there
+    let end = summary["simulated_time"].as_f64().unwrap();
+    let dt = summary["time_step"].as_f64().unwrap();
+    assert!((end - 0.007).abs() <= 0.5 * dt, "ended at {end} s");
+    let area = std::fs::read_to_string(out.join("area.csv")).unwrap();
+    let last = area.lines().last().unwrap();
+    assert!(last.starts_with("0.007,"), "{last}");
     // a report without a best friction is refused with its path named
     std::fs::write(&report, "{}").unwrap();
     let o = run(&[
