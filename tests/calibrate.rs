@@ -117,6 +117,12 @@ fn twin_experiment_recovers_f_ss_within_0_05_and_bounds_f_sb_from_below() {
     let again = calibrate(config(r.config.search.clone(), bounds), &out, &runner, true).unwrap();
     assert_eq!(again.reused, again.evaluations.len());
     assert_eq!(again.best.friction, r.best.friction);
+    // and reports what the calibration saved by early stopping, as the first invocation did
+    assert!(r.stopped_early > 0 && r.steps_saved_by_early_stopping > 0);
+    assert_eq!(
+        (again.stopped_early, again.steps_saved_by_early_stopping),
+        (r.stopped_early, r.steps_saved_by_early_stopping)
+    );
 }
 
 /// Fails every job with f_ss above 0.4 as a blown-up run would.

@@ -157,8 +157,9 @@ pub struct Report {
     pub history: Vec<f64>,
     /// Evaluations stopped early.
     pub stopped_early: usize,
-    /// Steps saved by early stopping in this invocation: those a full run would have taken
-    /// minus those taken, estimated from complete runs of the same targets.
+    /// Steps saved by early stopping over the whole calibration (runs reused from an earlier
+    /// invocation included): those a full run would have taken minus those taken, estimated
+    /// from complete runs of the same targets.
     pub steps_saved_by_early_stopping: u64,
     /// Evaluations reused from an earlier invocation.
     pub reused: usize,
@@ -660,7 +661,7 @@ impl Calibration<'_> {
         let saved: u64 = self
             .evaluations
             .iter()
-            .filter(|e| e.stopped_early && !e.reused)
+            .filter(|e| e.stopped_early)
             .map(|e| {
                 self.steps_per_target
                     .iter()
