@@ -155,6 +155,19 @@ pub fn simulate(
 ) -> Result<Summary> {
     let measured = data.map(curve::read_area_curve).transpose()?;
     let packing = packing::read(packing_path, scene)?;
+    if packing.len() != scene.sphere_count() {
+        return Err(Error::input(
+            packing_path,
+            0,
+            "spheres",
+            format!(
+                "{} spheres where the scene has {}: a packing of another scene? (--scene, \
+                 --report)",
+                packing.len(),
+                scene.sphere_count()
+            ),
+        ));
+    }
     let result = simulate::run_forward(scene, &packing, packing_path, options, out, quiet);
     // the plot is drawn from what was written, also after a failure
     let area = read_area_samples(&out.join("area.csv"))?;
@@ -224,6 +237,74 @@ pub fn trajectories(
     crate::plot::plot_trajectories(&svg, &tracks, Some(&tracers), "tracer trajectories")?;
     files.push(svg);
     Ok(files)
+}
+
+/// The scene of a forward run: from `--scene` (or the default scene) with `--angle` and
+/// `--friction`; with a calibration report, the report's own scene and best friction (the
+/// calibrated angle, or `--angle` when the report has several), `--scene` overriding the
+/// report's scene.
+pub fn forward_scene(
+    scene: Option<&Path>,
+    angle: Option<f64>,
+    friction: Option<&str>,
+    report: Option<&Path>,
+) -> Result<Scene> {
+    let Some(report) = report else {
+        let scene = load_scene(scene, angle)?;
+        return match friction {
+            Some(f) => scene.with_friction(parse_friction(f)?),
+            None => Ok(scene),
+        };
+    };
+    let best = friction_from_report(report)?;
+    let scene = match scene {
+        Some(path) => load_scene(Some(path), angle)?,
+        None => scene_of_report(report, angle)?,
+    };
+    scene.with_friction(best)
+}
+
+/// The scene a calibration report.json was calibrated on, at `angle` or the report's one
+/// calibrated angle.
+fn scene_of_report(path: &Path, angle: Option<f64>) -> Result<Scene> {
+    let text = crate::io::read_text(path)?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| Error::input(path, e.line(), "report", e.to_string()))?;
+    let scene = value.pointer("/config/scene").cloned().ok_or_else(|| {
+        Error::input(
+            path,
+            0,
+            "config.scene",
+            "missing: is this a flumecal calibration report.json? (or give --scene)",
+        )
+    })?;
+    let mut scene: Scene = serde_json::from_value(scene)
+        .map_err(|e| Error::input(path, 0, "config.scene", e.to_string()))?;
+    let angles: Vec<f64> = value
+        .pointer("/config/targets")
+        .and_then(|t| t.as_array())
+        .map(|t| t.iter().filter_map(|t| t["angle"].as_f64()).collect())
+        .unwrap_or_default();
+    scene.angle = match (angle, angles.as_slice()) {
+        (Some(a), _) => {
+            crate::flume::validate_angle("--angle", a)?;
+            a
+        }
+        (None, [a]) => *a,
+        (None, _) => {
+            let list: Vec<String> = angles.iter().map(|a| a.to_string()).collect();
+            return Err(Error::config(
+                "--angle",
+                format!(
+                    "{} calibrated the angles {}: choose one with --angle",
+                    path.display(),
+                    list.join(", ")
+                ),
+            ));
+        }
+    };
+    scene.validate()?;
+    Ok(scene)
 }
 
 /// The best friction (f_ss, f_sb, f_sw) of a calibration report.json.

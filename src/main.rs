@@ -67,7 +67,8 @@ enum Command {
         /// Friction f_ss,f_sb,f_sw.
         #[arg(long, conflicts_with = "report")]
         friction: Option<String>,
-        /// Take the friction from a calibration report.json.
+        /// Take the scene and friction from a calibration report.json (`--scene` overrides
+        /// its scene; `--angle` chooses among its angles).
         #[arg(long)]
         report: Option<PathBuf>,
         /// End time (s after the gate opens).
@@ -223,13 +224,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             no_early_stop,
             quiet,
         } => {
-            let mut scene = commands::load_scene(scene.as_deref(), angle)?;
-            if let Some(f) = friction {
-                scene = scene.with_friction(commands::parse_friction(&f)?)?;
-            }
-            if let Some(r) = report {
-                scene = scene.with_friction(commands::friction_from_report(&r)?)?;
-            }
+            let scene = commands::forward_scene(
+                scene.as_deref(),
+                angle,
+                friction.as_deref(),
+                report.as_deref(),
+            )?;
             let options = ForwardOptions {
                 until,
                 sample_interval,

@@ -382,3 +382,76 @@ fn simulate_takes_the_friction_from_a_calibration_report() {
         stderr(&o)
     );
 }
+
+#[test]
+fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_against_it() {
+    let dir = fixture();
+    let packing = dir.join("packings/a24_s1.csv");
+    let mut scene = flumecal::flume::Scene::from_file(Path::new("tests/data/small.toml")).unwrap();
+    scene.angle = 19.0; // the report's target angle below, not the scene file's
+    let report = dir.join("scene-report.json");
+    let write_report = |angles: &[f64]| {
+        let targets: Vec<_> = angles
+            .iter()
+            .map(|a| serde_json::json!({"angle": a, "data": "area.csv"}))
+            .collect();
+        let json = serde_json::json!({
+            "best": {"friction": [0.32, 0.22, 0.12]},
+            "config": {"scene": scene, "targets": targets},
+        });
+        std::fs::write(&report, json.to_string()).unwrap();
+    };
+    let simulate = |extra: &[&str]| {
+        let out = dir.join("scene-from-report");
+        let mut args = vec![
+            "simulate",
+            "--packing",
+            packing.to_str().unwrap(),
+            "--report",
+            report.to_str().unwrap(),
+            "--until",
+            "0.005",
+            "--no-frames",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        (run(&args), out)
+    };
+    // one calibrated angle: the report's scene at that angle, with its best friction
+    write_report(&[19.0]);
+    let (o, out) = simulate(&[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let expected = scene.clone().with_friction([0.32, 0.22, 0.12]).unwrap();
+    assert_eq!(summary["scene"], serde_json::to_value(&expected).unwrap());
+    // several: --angle chooses, and without it the run is refused naming --angle
+    write_report(&[19.0, 29.0]);
+    let (o, _) = simulate(&[]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--angle"), "{}", stderr(&o));
+    let (o, out) = simulate(&["--angle", "29"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["scene"]["angle"], 29.0);
+    // a packing of another scene (200 spheres in the paper's flume) is refused, not run
+    let o = run(&[
+        "simulate",
+        "--packing",
+        packing.to_str().unwrap(),
+        "--friction",
+        "0.3,0.2,0.1",
+        "--out",
+        dir.join("wrong-scene").to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("a24_s1.csv") && stderr(&o).contains("200 spheres"),
+        "{}",
+        stderr(&o)
+    );
+}
