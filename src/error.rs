@@ -7,7 +7,7 @@ use std::path::PathBuf;
 #[non_exhaustive]
 pub enum Error {
     /// A value in an input file is wrong: the file, the 1-based line and the field are named.
-    #[error("{}:{line}: field `{field}`: {message}", file.display())]
+    #[error("{}{}: field `{field}`: {message}", file.display(), at_line(*line))]
     Input {
         /// The file that holds the bad value.
         file: PathBuf,
@@ -55,6 +55,15 @@ pub enum Error {
         /// The underlying error.
         source: std::io::Error,
     },
+}
+
+/// `:line` of a message, nothing for line 0 (the file as a whole).
+fn at_line(line: usize) -> String {
+    if line == 0 {
+        String::new()
+    } else {
+        format!(":{line}")
+    }
 }
 
 /// Result alias used throughout the library.

@@ -65,9 +65,10 @@ impl Default for Spheres {
     }
 }
 
-/// Materials of spheres, base and walls.
+/// Materials of spheres, base and walls. In a file every table and key is optional: what is
+/// left out keeps its default.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(from = "MaterialsPatch")]
 pub struct Materials {
     /// The spheres (glass).
     pub sphere: Material,
@@ -87,9 +88,10 @@ impl Default for Materials {
     }
 }
 
-/// Restitution and friction per pair kind.
+/// Restitution and friction per pair kind. In a file every table and key is optional: what
+/// is left out keeps its default.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(from = "PairsPatch")]
 pub struct Pairs {
     /// Sphere-sphere (e = 0.9, f = 0.3).
     pub sphere_sphere: PairInput,
@@ -114,6 +116,86 @@ impl Default for Pairs {
                 restitution: 0.9,
                 friction: 0.1,
             },
+        }
+    }
+}
+
+/// [`Materials`] as written in a file: the materials and their keys that are given.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MaterialsPatch {
+    sphere: Option<MaterialPatch>,
+    base: Option<MaterialPatch>,
+    wall: Option<MaterialPatch>,
+}
+
+/// A [`Material`] as written in a file: the keys that are given.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MaterialPatch {
+    youngs_modulus: Option<f64>,
+    poisson_ratio: Option<f64>,
+    density: Option<f64>,
+}
+
+impl MaterialPatch {
+    /// `m` with the given keys replaced.
+    fn over(patch: Option<MaterialPatch>, m: Material) -> Material {
+        let Some(p) = patch else { return m };
+        Material {
+            youngs_modulus: p.youngs_modulus.unwrap_or(m.youngs_modulus),
+            poisson_ratio: p.poisson_ratio.unwrap_or(m.poisson_ratio),
+            density: p.density.unwrap_or(m.density),
+        }
+    }
+}
+
+impl From<MaterialsPatch> for Materials {
+    fn from(p: MaterialsPatch) -> Self {
+        let d = Materials::default();
+        Materials {
+            sphere: MaterialPatch::over(p.sphere, d.sphere),
+            base: MaterialPatch::over(p.base, d.base),
+            wall: MaterialPatch::over(p.wall, d.wall),
+        }
+    }
+}
+
+/// [`Pairs`] as written in a file: the pair kinds and their keys that are given.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PairsPatch {
+    sphere_sphere: Option<PairPatch>,
+    sphere_base: Option<PairPatch>,
+    sphere_wall: Option<PairPatch>,
+}
+
+/// A [`PairInput`] as written in a file: the keys that are given.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PairPatch {
+    restitution: Option<f64>,
+    friction: Option<f64>,
+}
+
+impl PairPatch {
+    /// `pair` with the given keys replaced.
+    fn over(patch: Option<PairPatch>, pair: PairInput) -> PairInput {
+        let Some(p) = patch else { return pair };
+        PairInput {
+            restitution: p.restitution.unwrap_or(pair.restitution),
+            friction: p.friction.unwrap_or(pair.friction),
+        }
+    }
+}
+
+impl From<PairsPatch> for Pairs {
+    fn from(p: PairsPatch) -> Self {
+        let d = Pairs::default();
+        Pairs {
+            sphere_sphere: PairPatch::over(p.sphere_sphere, d.sphere_sphere),
+            sphere_base: PairPatch::over(p.sphere_base, d.sphere_base),
+            sphere_wall: PairPatch::over(p.sphere_wall, d.sphere_wall),
         }
     }
 }
@@ -245,10 +327,9 @@ impl Scene {
     pub fn from_file(path: &Path) -> Result<Scene> {
         let text = crate::io::read_text(path)?;
         let scene: Scene = parse_toml(path, &text)?;
-        scene.validate().map_err(|e| match e {
-            Error::Config { field, message } => Error::input(path, 0, field, message),
-            other => other,
-        })?;
+        scene
+            .validate()
+            .map_err(|e| locate_in_toml(path, &text, e))?;
         Ok(scene)
     }
 
@@ -454,9 +535,59 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Re
             .split('`')
             .nth(1)
             .filter(|_| message.contains("unknown field") || message.contains("missing field"))
-            .unwrap_or("value")
-            .to_string();
+            .map(str::to_string)
+            .or_else(|| {
+                toml_keys(text)
+                    .find(|(l, _)| *l == line)
+                    .map(|(_, key)| key)
+            })
+            .unwrap_or_else(|| "value".to_string());
         Error::input(path, line, field, message)
+    })
+}
+
+/// A range or consistency error of a value read from the TOML file `path` (`text`): an
+/// [`Error::Input`] at the line of the key it names (`reservoir.length` also matches
+/// `[scene.reservoir] length`), or at line 0 when the key is not written in the file.
+pub fn locate_in_toml(path: &Path, text: &str, e: Error) -> Error {
+    match e {
+        Error::Config { field, message } => {
+            let line = toml_keys(text)
+                .find(|(_, key)| key == &field || key.ends_with(&format!(".{field}")))
+                .map_or(0, |(line, _)| line);
+            Error::input(path, line, field, message)
+        }
+        other => other,
+    }
+}
+
+/// The keys written in a TOML text, as (1-based line, dotted key with its table's name).
+fn toml_keys(text: &str) -> impl Iterator<Item = (usize, String)> + '_ {
+    let mut table = String::new();
+    text.lines().enumerate().filter_map(move |(k, line)| {
+        let line = line.trim();
+        if let Some(header) = line.strip_prefix('[') {
+            let name = header
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("");
+            table = name.trim().to_string();
+            return None;
+        }
+        let (key, _) = line.split_once('=')?;
+        let key = key.trim().trim_matches('"');
+        if key.is_empty() || key.starts_with('#') {
+            return None;
+        }
+        Some((
+            k + 1,
+            if table.is_empty() {
+                key.to_string()
+            } else {
+                format!("{table}.{key}")
+            },
+        ))
     })
 }
 

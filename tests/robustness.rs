@@ -76,8 +76,8 @@ fn curve_error(text: &str) -> String {
 #[test]
 fn listed_bad_inputs_get_precise_errors() {
     let cases: [(&str, &str); 9] = [
-        ("", "area.csv:0: field `header`: file is empty"),
-        ("t,area_ratio\n", "area.csv:0: field `t`: 0 data points"),
+        ("", "area.csv: field `header`: file is empty"),
+        ("t,area_ratio\n", "area.csv: field `t`: 0 data points"),
         ("t;area_ratio\n0;1\n", "area.csv:1: field `header`"),
         (
             "t,area_ratio,extra\n0,1,2\n",
@@ -123,6 +123,75 @@ fn listed_bad_inputs_get_precise_errors() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("c.toml:2") && e.contains("grid"), "{e}");
+    // partial tables keep the defaults of what they leave out; unknown keys in them are errors
+    let s: Scene = parse_toml(
+        Path::new("s.toml"),
+        "[materials.sphere]\npoisson_ratio = 0.3\n[pairs.sphere_base]\nfriction = 0.4\n",
+    )
+    .unwrap();
+    let d = Scene::default();
+    assert_eq!(s.materials.sphere.poisson_ratio, 0.3);
+    assert_eq!(
+        (
+            s.materials.sphere.youngs_modulus,
+            s.materials.sphere.density
+        ),
+        (
+            d.materials.sphere.youngs_modulus,
+            d.materials.sphere.density
+        )
+    );
+    assert_eq!(
+        (s.materials.base, s.materials.wall),
+        (d.materials.base, d.materials.wall)
+    );
+    assert_eq!(s.pairs.sphere_base.friction, 0.4);
+    assert_eq!(
+        s.pairs.sphere_base.restitution,
+        d.pairs.sphere_base.restitution
+    );
+    assert_eq!(s.pairs.sphere_sphere, d.pairs.sphere_sphere);
+    let e = parse_toml::<Scene>(Path::new("s.toml"), "[pairs.sphere_wall]\nfricton = 0.4\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("s.toml:2") && e.contains("fricton"), "{e}");
+    // an array of the wrong length too
+    let e =
+        parse_toml::<CalibrationConfig>(Path::new("c.toml"), "[bounds]\nf_ss = [0.1, 0.2, 0.3]\n")
+            .unwrap_err()
+            .to_string();
+    assert!(
+        e.contains("c.toml:2: field `bounds.f_ss`") && e.contains("3"),
+        "{e}"
+    );
+    let e =
+        parse_toml::<CalibrationConfig>(Path::new("c.toml"), "[search]\ngrid_levels = [2, 2]\n")
+            .unwrap_err()
+            .to_string();
+    assert!(e.contains("c.toml:2: field `search.grid_levels`"), "{e}");
+    // a value of the wrong type names its key and line
+    let e = parse_toml::<Scene>(
+        Path::new("s.toml"),
+        "# a scene\n[reservoir]\nlength = \"x\"\n",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("s.toml:3: field `reservoir.length`"), "{e}");
+    // so does a value out of range, in a scene file and in a calibration file's scene
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.toml");
+    std::fs::write(
+        &path,
+        "angle = 19\n\n[reservoir]\nwidth = 0.1\nlength = -1\n",
+    )
+    .unwrap();
+    let e = Scene::from_file(&path).unwrap_err().to_string();
+    assert!(e.contains("s.toml:5: field `reservoir.length`"), "{e}");
+    let path = dir.path().join("c.toml");
+    let text = "[[targets]]\nangle = 19\ndata = \"a.csv\"\n[bounds]\nf_ss = [-0.1, 0.5]\n";
+    std::fs::write(&path, text).unwrap();
+    let e = CalibrationConfig::from_file(&path).unwrap_err().to_string();
+    assert!(e.contains("c.toml:5: field `bounds.f_ss`"), "{e}");
 }
 
 #[test]

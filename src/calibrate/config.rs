@@ -19,15 +19,32 @@ pub struct Target {
     pub data: PathBuf,
 }
 
+/// Deserializes an array of exactly `N` values: serde's own arrays take the first `N` of a
+/// longer TOML array and ignore the rest.
+fn exactly<'de, D, T, const N: usize>(d: D) -> std::result::Result<[T; N], D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    let values = Vec::<T>::deserialize(d)?;
+    let n = values.len();
+    values.try_into().map_err(|_| {
+        serde::de::Error::invalid_length(n, &format!("an array of {N} values").as_str())
+    })
+}
+
 /// Search bounds of (f_ss, f_sb, f_sw), each [low, high].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Bounds {
     /// Sphere-sphere friction range.
+    #[serde(deserialize_with = "exactly")]
     pub f_ss: [f64; 2],
     /// Sphere-base friction range.
+    #[serde(deserialize_with = "exactly")]
     pub f_sb: [f64; 2],
     /// Sphere-wall friction range.
+    #[serde(deserialize_with = "exactly")]
     pub f_sw: [f64; 2],
 }
 
@@ -55,6 +72,7 @@ impl Bounds {
 #[serde(deny_unknown_fields, default)]
 pub struct Search {
     /// Grid levels per coefficient in the screening (1 = the middle of the range).
+    #[serde(deserialize_with = "exactly")]
     pub grid_levels: [usize; 3],
     /// Evaluations run at once (fixed, so that results do not depend on the machine).
     pub batch_size: usize,
@@ -150,10 +168,8 @@ impl CalibrationConfig {
                 *d = base.join(&*d);
             }
         }
-        c.validate().map_err(|e| match e {
-            Error::Config { field, message } => Error::input(path, 0, field, message),
-            other => other,
-        })?;
+        c.validate()
+            .map_err(|e| crate::flume::locate_in_toml(path, &text, e))?;
         Ok(c)
     }
 

@@ -378,7 +378,7 @@ mod tests {
             ("id,t,x,y\n1,-0.1,0,0\n", ":2", "`t`"),
             ("id,t,x,y\n1,0,zz,0\n", ":2", "`x`"),
             ("id,t,x\n1,0,0\n", ":1", "`y`"),
-            ("id,t,x,y\n", ":0", "no data"),
+            ("id,t,x,y\n", ":", "no data"),
         ];
         for (text, line, what) in cases {
             let e = parse_tracers(p, text).unwrap_err().to_string();
