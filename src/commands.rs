@@ -122,15 +122,20 @@ pub fn contact_text(scene: &Scene) -> String {
             r.max_time_step
         );
     }
-    s += &format!(
-        "time step: {dt:.4e} s (shortest contact duration / {})\n",
-        crate::flume::STEPS_PER_CONTACT
-    );
+    let rule = match scene.time_step {
+        Some(_) => "the scene's time_step".to_string(),
+        None => format!(
+            "shortest contact duration / {}",
+            crate::flume::STEPS_PER_CONTACT
+        ),
+    };
+    s += &format!("time step: {dt:.4e} s ({rule})\n");
     s
 }
 
 /// `flumecal fill`: pours, settles and writes a packing (CSV + JSON record).
 pub fn fill(scene: &Scene, seed: u64, out: &Path, quiet: bool) -> Result<packing::PackingRecord> {
+    crate::io::check_writable(out)?;
     let (p, record) = packing::fill(scene, seed, quiet)?;
     packing::write(out, &p, Some(&record))?;
     Ok(record)
@@ -207,6 +212,15 @@ pub fn profiles(
         Some(m) => settings.clone().including(m),
         None => settings.clone(),
     };
+    if let Some(scene) = run_scene(run)? {
+        let end = scene.flume_end();
+        if let Some(x) = settings.xs.iter().find(|x| !(0.0..=end).contains(*x)) {
+            return Err(Error::config(
+                "--x",
+                format!("x = {x} m lies outside the run's flume, which spans 0 to {end} m"),
+            ));
+        }
+    }
     let rows = profiles::simulated_profiles(run, &settings)?;
     let comparison = measured
         .as_ref()
@@ -221,6 +235,20 @@ pub fn profiles(
     )?;
     files.push(svg);
     Ok(files)
+}
+
+/// The scene of a forward run in folder `run`, from its `summary.json` (None without one).
+fn run_scene(run: &Path) -> Result<Option<Scene>> {
+    let path = run.join("summary.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = crate::io::read_text(&path)?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| Error::input(&path, e.line(), "summary", e.to_string()))?;
+    let scene = serde_json::from_value(value["scene"].clone())
+        .map_err(|e| Error::input(&path, 0, "scene", e.to_string()))?;
+    Ok(Some(scene))
 }
 
 /// `flumecal trajectories`: follows tracers through a run's frames.

@@ -15,6 +15,26 @@ pub const LOCK_FILE: &str = ".flumecal.lock";
 
 /// Writes `bytes` to `path` atomically: temporary file, fsync, rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = temporary(path)?;
+    {
+        // errors name the file asked for, not its temporary
+        let mut f = File::create(&tmp).map_err(|e| Error::io(path, e))?;
+        f.write_all(bytes).map_err(|e| Error::io(path, e))?;
+        f.sync_all().map_err(|e| Error::io(path, e))?;
+    }
+    fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Checks that `path` can be written (creating its folder), before long work that ends by
+/// writing it; leaves nothing behind.
+pub fn check_writable(path: &Path) -> Result<()> {
+    let tmp = temporary(path)?;
+    File::create(&tmp).map_err(|e| Error::io(path, e))?;
+    fs::remove_file(&tmp).map_err(|e| Error::io(&tmp, e))
+}
+
+/// The temporary file beside `path` that [`write_atomic`] writes first (its folder created).
+fn temporary(path: &Path) -> Result<PathBuf> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -23,17 +43,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let name = path
         .file_name()
         .ok_or_else(|| Error::config("path", format!("{} is not a file path", path.display())))?;
-    let tmp = dir.join(format!(
+    Ok(dir.join(format!(
         ".{}.{}.tmp",
         name.to_string_lossy(),
         std::process::id()
-    ));
-    {
-        let mut f = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
-        f.sync_all().map_err(|e| Error::io(&tmp, e))?;
-    }
-    fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    )))
 }
 
 /// Serialises `value` as pretty JSON and writes it atomically.

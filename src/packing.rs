@@ -382,6 +382,10 @@ fn settle(
     }
 }
 
+/// Solid fraction of a settled random packing of equal spheres, for the check that the
+/// spheres fit the reservoir (random close packing is about 0.64, loose packing 0.55-0.6).
+const SETTLED_FRACTION: f64 = 0.58;
+
 /// Pours the scene's spheres into the closed reservoir (random, seeded), settles them under
 /// the tilted gravity, levels the free surface parallel to the base by removing the highest
 /// extra spheres, and settles again.
@@ -391,6 +395,24 @@ pub fn fill(scene: &Scene, seed: u64, quiet: bool) -> Result<(Packing, PackingRe
     let poured = count + (count as f64 * scene.settle.level_margin).ceil() as usize;
     let radius = scene.radius();
     let r = &scene.reservoir;
+    // the settled spheres must fit below the top of the reservoir's walls
+    let settled = count as f64 * 4.0 / 3.0 * PI * radius.powi(3) / SETTLED_FRACTION;
+    let room = r.length * r.width * r.height;
+    if settled > room {
+        let field = match scene.spheres.count {
+            Some(_) => "spheres.count",
+            None => "spheres.total_mass",
+        };
+        return Err(Error::config(
+            field,
+            format!(
+                "{count} spheres of {} m take about {settled:.4} m^3 settled (packing \
+                 fraction {SETTLED_FRACTION}), but the reservoir holds {room:.4} m^3: use \
+                 fewer or smaller spheres, or a larger reservoir",
+                2.0 * radius
+            ),
+        ));
+    }
     let volume = poured as f64 * 4.0 / 3.0 * PI * radius.powi(3);
     let column = volume / (r.length * r.width * scene.settle.pour_fraction) + 2.0 * radius;
     let mut rng = SplitMix64::new(seed);
@@ -517,6 +539,23 @@ mod tests {
             e.contains("p.csv:2") && e.contains("outside the reservoir"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn more_spheres_than_the_reservoir_holds_are_refused_before_pouring() {
+        // the paper's reservoir, 0.35 x 0.15 x 0.45 m = 0.0236 m^3, holds about 6400
+        // spheres of 1.6 cm at a packing fraction of 0.58
+        let mut scene = Scene::default();
+        scene.spheres.count = Some(7000);
+        let e = fill(&scene, 1, true).unwrap_err().to_string();
+        assert!(
+            e.contains("spheres.count") && e.contains("reservoir holds"),
+            "{e}"
+        );
+        scene.spheres.count = None;
+        scene.spheres.total_mass = 40.0;
+        let e = fill(&scene, 1, true).unwrap_err().to_string();
+        assert!(e.contains("spheres.total_mass"), "{e}");
     }
 
     #[test]

@@ -56,6 +56,16 @@ fn contact_prints_constants_as_table_and_json() {
     // glass pair at 1 m/s: Hertz time 5.05e-5 s (PHYSICS.md / LAMMPS peer)
     let tau = v["pairs"][0]["contact_time"].as_f64().unwrap();
     assert!((tau / 5.05e-5 - 1.0).abs() < 2e-3, "{tau}");
+    assert!(text.contains("(shortest contact duration / 25)"), "{text}");
+    // a scene's own time step is printed as such
+    let scene = fixture().join("dt.toml");
+    std::fs::write(&scene, "time_step = 1e-6\n").unwrap();
+    let o = run(&["contact", "--config", scene.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("time step: 1.0000e-6 s (the scene's time_step)"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -437,6 +447,40 @@ fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_aga
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["scene"]["angle"], 29.0);
+    // a packing that cannot be written is refused (before the settling), naming the file
+    // asked for rather than a temporary
+    // (a folder no one can create files in, root included: Linux's /proc)
+    let unwritable = Path::new("/proc/flumecal-p.csv");
+    let o = run(&[
+        "fill",
+        "--scene",
+        "tests/data/small.toml",
+        "--out",
+        unwritable.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("/proc/flumecal-p.csv") && !stderr(&o).contains(".tmp"),
+        "{}",
+        stderr(&o)
+    );
+    // profiles at a station beyond the run's flume (0.1 m reservoir + 0.2 m) are refused
+    let o = run(&[
+        "profiles",
+        "--run",
+        out.to_str().unwrap(),
+        "--x",
+        "0.1,5",
+        "--out",
+        dir.join("profiles-beyond").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("x = 5 m") && stderr(&o).contains("0 to 0.3"),
+        "{}",
+        stderr(&o)
+    );
     // a packing of another scene (200 spheres in the paper's flume) is refused, not run
     let o = run(&[
         "simulate",
