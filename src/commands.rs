@@ -23,6 +23,22 @@ pub fn load_scene(path: Option<&Path>, angle: Option<f64>) -> Result<Scene> {
     Ok(scene)
 }
 
+/// Runs this process's simulations on `threads` threads (0 = one per core; more than the
+/// machine's cores is an error). Call before anything else uses rayon.
+pub fn use_threads(threads: usize) -> Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if threads > cores {
+        return Err(Error::config(
+            "--threads",
+            format!("{threads} threads, but this machine has {cores} cores"),
+        ));
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .map_err(|e| Error::config("--threads", e.to_string()))
+}
+
 /// Parses `f_ss,f_sb,f_sw`.
 pub fn parse_friction(text: &str) -> Result<[f64; 3]> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();

@@ -30,7 +30,7 @@ enum Command {
     /// Pour, settle and level a packing in the closed reservoir.
     Fill {
         /// Tilt (degrees), overriding the scene's.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         angle: Option<f64>,
         /// Random seed of the pour.
         #[arg(long, default_value_t = 1)]
@@ -59,7 +59,7 @@ enum Command {
     /// Run the avalanche forward from a packing.
     Simulate {
         /// Tilt (degrees), overriding the scene's.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         angle: Option<f64>,
         /// Packing CSV (from `fill` or `import-lammps`).
         #[arg(long)]
@@ -104,6 +104,10 @@ enum Command {
         /// Run to --until even when the reservoir is empty or nothing moves.
         #[arg(long)]
         no_early_stop: bool,
+        /// Threads of the run (0 = one per core); 1 is faster when other work keeps the
+        /// cores busy.
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -111,7 +115,7 @@ enum Command {
     /// Find (f_ss, f_sb, f_sw) that reproduce measured A(t)/A0 curves.
     Calibrate {
         /// Tilt (degrees) of a measured curve; repeat with --data for a joint calibration.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         angle: Vec<f64>,
         /// Measured curve CSV `t,area_ratio`, one per --angle, in the same order.
         #[arg(long)]
@@ -222,8 +226,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             data,
             no_frames,
             no_early_stop,
+            threads,
             quiet,
         } => {
+            commands::use_threads(threads)?;
             let scene = commands::forward_scene(
                 scene.as_deref(),
                 angle,

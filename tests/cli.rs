@@ -129,6 +129,34 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("friction"), "{}", stderr(&o));
+    // a negative angle is read as a number (and refused as one), more threads than cores
+    // are refused naming the option
+    let o = run(&[
+        "simulate",
+        "--packing",
+        "p.csv",
+        "--angle",
+        "-5",
+        "--out",
+        "x",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("angle") && stderr(&o).contains("-5"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&[
+        "simulate",
+        "--packing",
+        "p.csv",
+        "--threads",
+        "100000",
+        "--out",
+        "x",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--threads"), "{}", stderr(&o));
 }
 
 #[test]
