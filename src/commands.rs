@@ -268,19 +268,25 @@ fn run_scene(run: &Path) -> Result<Option<Scene>> {
 }
 
 /// `flumecal trajectories`: follows tracers through a run's frames.
+/// Returns the files written and the time of the run's last frame (s), which is before
+/// `settings.until` when the run's frames end earlier.
 pub fn trajectories(
     run: &Path,
     tracers: &Path,
     settings: &trajectories::TrajectorySettings,
     out: &Path,
-) -> Result<Vec<PathBuf>> {
+) -> Result<(Vec<PathBuf>, f64)> {
     let tracers = trajectories::read_tracers(tracers)?;
-    let tracks = trajectories::follow_tracers(&run.join("frames"), &tracers, settings)?;
+    let frames = run.join("frames");
+    let tracks = trajectories::follow_tracers(&frames, &tracers, settings)?;
+    let last_frame = crate::measure::frames::list_frames(&frames)?
+        .last()
+        .map_or(0.0, |(t, _)| *t);
     let mut files = trajectories::write_trajectories_csv(out, &tracks)?;
     let svg = out.join("trajectories.svg");
     crate::plot::plot_trajectories(&svg, &tracks, Some(&tracers), "tracer trajectories")?;
     files.push(svg);
-    Ok(files)
+    Ok((files, last_frame))
 }
 
 /// The scene of a forward run: from `--scene` (or the default scene) with `--angle` and

@@ -305,8 +305,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 until,
                 ..Default::default()
             };
-            for f in commands::trajectories(&run, &tracers, &settings, &out)? {
+            let (files, last_frame) = commands::trajectories(&run, &tracers, &settings, &out)?;
+            for f in files {
                 println!("wrote {}", f.display());
+            }
+            if last_frame + settings.frame_tolerance < until {
+                eprintln!(
+                    "warning: the run's frames end at {last_frame} s, before --until {until} s; \
+                     the trajectories end there (rerun simulate with a later --until)"
+                );
             }
         }
     }

@@ -527,3 +527,49 @@ fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_aga
         stderr(&o)
     );
 }
+
+#[test]
+fn trajectories_warn_when_the_run_ends_before_until() {
+    let dir = fixture();
+    let out = dir.join("short-run");
+    let o = run(&[
+        "simulate",
+        "--scene",
+        "tests/data/small.toml",
+        "--packing",
+        dir.join("packings/a24_s1.csv").to_str().unwrap(),
+        "--friction",
+        "0.3,0.2,0.1",
+        "--until",
+        "0.02",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let tracers = dir.join("tracers.csv");
+    std::fs::write(&tracers, "id,t,x,y\n1,0,0.05,0.03\n").unwrap();
+    let traj = |until: &str| {
+        run(&[
+            "trajectories",
+            "--run",
+            out.to_str().unwrap(),
+            "--tracers",
+            tracers.to_str().unwrap(),
+            "--until",
+            until,
+            "--out",
+            dir.join("short-traj").to_str().unwrap(),
+        ])
+    };
+    let o = traj("0.02");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("warning"), "{}", stderr(&o));
+    let o = traj("0.5");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("warning: the run's frames end at 0.02 s, before --until 0.5 s"),
+        "{}",
+        stderr(&o)
+    );
+}
