@@ -269,6 +269,14 @@ fn kill_9_loses_only_runs_in_flight_and_the_rerun_matches_an_uninterrupted_one()
             .collect::<Vec<_>>()
     };
     assert_eq!(objectives(&a), objectives(&b));
+    // with few evaluations near the best, the report says they are too few to judge by
+    let id = &a["identifiability"];
+    let few = id["within_noise"].as_u64().unwrap() < 5;
+    assert_eq!(
+        id["note"].as_str().unwrap().contains("too few"),
+        few,
+        "{id}"
+    );
 }
 
 #[test]

@@ -89,6 +89,10 @@ pub struct NoiseFloor {
     pub spread: f64,
 }
 
+/// Below this many evaluations within the noise floor of the best, the identifiability note
+/// says that they are too few to tell which coefficients are determined.
+pub const FEW_NEAR_BEST: usize = 5;
+
 /// How well each coefficient is determined.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Identifiability {
@@ -647,6 +651,8 @@ impl Calibration<'_> {
             .collect();
         let note = if noise.seeds.len() < 2 {
             "one packing seed: no noise floor, so the ranges count exact ties only and understate the uncertainty; add packing seeds".to_string()
+        } else if near.len() < FEW_NEAR_BEST {
+            format!("only {} evaluations within the noise floor ({:.3e}) of the best: too few to tell which coefficients are determined, so none is called poorly determined and the ranges understate the uncertainty; a longer window or more evaluations sample more near the best", near.len(), noise.spread)
         } else {
             format!("evaluations within the noise floor ({:.3e}) of the best, stopped runs included when their lower bound is within it; the ranges show where the search sampled", noise.spread)
         };
