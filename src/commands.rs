@@ -233,7 +233,10 @@ pub fn profiles(
         if let Some(x) = settings.xs.iter().find(|x| !(0.0..=end).contains(*x)) {
             return Err(Error::config(
                 "--x",
-                format!("x = {x} m lies outside the run's flume, which spans 0 to {end} m"),
+                format!(
+                    "station x = {x} m (from --x or the measured profiles) lies outside the \
+                     run's flume, which spans 0 to {end} m"
+                ),
             ));
         }
     }
@@ -253,29 +256,37 @@ pub fn profiles(
     Ok(files)
 }
 
-/// The scene of a forward run in folder `run`, from its `summary.json` (None without one).
-fn run_scene(run: &Path) -> Result<Option<Scene>> {
+/// The `summary.json` of a forward run in folder `run` (None without one).
+fn run_summary(run: &Path) -> Result<Option<serde_json::Value>> {
     let path = run.join("summary.json");
     if !path.exists() {
         return Ok(None);
     }
     let text = crate::io::read_text(&path)?;
-    let value: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| Error::input(&path, e.line(), "summary", e.to_string()))?;
-    let scene = serde_json::from_value(value["scene"].clone())
-        .map_err(|e| Error::input(&path, 0, "scene", e.to_string()))?;
-    Ok(Some(scene))
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| Error::input(&path, e.line(), "summary", e.to_string()))
+}
+
+/// The scene of a forward run in folder `run`, from its `summary.json` (None without one).
+fn run_scene(run: &Path) -> Result<Option<Scene>> {
+    let Some(summary) = run_summary(run)? else {
+        return Ok(None);
+    };
+    serde_json::from_value(summary["scene"].clone())
+        .map(Some)
+        .map_err(|e| Error::input(run.join("summary.json"), 0, "scene", e.to_string()))
 }
 
 /// `flumecal trajectories`: follows tracers through a run's frames.
-/// Returns the files written and the time of the run's last frame (s), which is before
-/// `settings.until` when the run's frames end earlier.
+/// Returns the files written, and a warning when the run's frames end before
+/// `settings.until` (saying why, from the run's summary.json, and what to rerun).
 pub fn trajectories(
     run: &Path,
     tracers: &Path,
     settings: &trajectories::TrajectorySettings,
     out: &Path,
-) -> Result<(Vec<PathBuf>, f64)> {
+) -> Result<(Vec<PathBuf>, Option<String>)> {
     let tracers = trajectories::read_tracers(tracers)?;
     let frames = run.join("frames");
     let tracks = trajectories::follow_tracers(&frames, &tracers, settings)?;
@@ -286,13 +297,37 @@ pub fn trajectories(
     let svg = out.join("trajectories.svg");
     crate::plot::plot_trajectories(&svg, &tracks, Some(&tracers), "tracer trajectories")?;
     files.push(svg);
-    Ok((files, last_frame))
+    let until = settings.until;
+    if last_frame + settings.frame_tolerance >= until {
+        return Ok((files, None));
+    }
+    let summary = run_summary(run)?;
+    let stop = summary
+        .as_ref()
+        .and_then(|s| s["stop"].as_str().map(str::to_string));
+    let reached = summary
+        .as_ref()
+        .and_then(|s| s["simulated_time"].as_f64())
+        .unwrap_or(last_frame);
+    let why = match stop.as_deref() {
+        Some(stop @ ("reservoir_empty" | "at_rest")) => format!(
+            "the run stopped early ({stop}); rerun simulate with --no-early-stop --until {until}"
+        ),
+        _ if reached + settings.frame_tolerance < until => {
+            format!("the run ended at {reached} s; rerun simulate with --until {until}")
+        }
+        _ => "the run's --frame-interval puts no later frame before its end".to_string(),
+    };
+    let warning = format!(
+        "the run's frames end at {last_frame} s, before --until {until} s, and the \
+         trajectories with them: {why}"
+    );
+    Ok((files, Some(warning)))
 }
 
 /// The scene of a forward run: from `--scene` (or the default scene) with `--angle` and
-/// `--friction`; with a calibration report, the report's own scene and best friction (the
-/// calibrated angle, or `--angle` when the report has several), `--scene` overriding the
-/// report's scene.
+/// `--friction`; with a calibration report, the report's own scene (or `--scene`) with its
+/// best friction, at the report's calibrated angle (`--angle` when it has several).
 pub fn forward_scene(
     scene: Option<&Path>,
     angle: Option<f64>,
@@ -307,20 +342,54 @@ pub fn forward_scene(
         };
     };
     let best = friction_from_report(report)?;
+    let value = read_report(report)?;
+    let angle = report_angle(report, &value, angle)?;
     let scene = match scene {
         Some(path) => load_scene(Some(path), angle)?,
-        None => scene_of_report(report, angle)?,
+        None => scene_of_report(report, &value, angle)?,
     };
     scene.with_friction(best)
 }
 
-/// The scene a calibration report.json was calibrated on, at `angle` or the report's one
-/// calibrated angle.
-fn scene_of_report(path: &Path, angle: Option<f64>) -> Result<Scene> {
+/// A calibration report.json, parsed.
+fn read_report(path: &Path) -> Result<serde_json::Value> {
     let text = crate::io::read_text(path)?;
-    let value: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| Error::input(path, e.line(), "report", e.to_string()))?;
-    let scene = value.pointer("/config/scene").cloned().ok_or_else(|| {
+    serde_json::from_str(&text).map_err(|e| Error::input(path, e.line(), "report", e.to_string()))
+}
+
+/// The angle of a forward run from report `path`: `--angle` if given, else the report's one
+/// calibrated angle (None when it lists none); several without `--angle` are an error.
+fn report_angle(
+    path: &Path,
+    report: &serde_json::Value,
+    angle: Option<f64>,
+) -> Result<Option<f64>> {
+    let angles: Vec<f64> = report
+        .pointer("/config/targets")
+        .and_then(|t| t.as_array())
+        .map(|t| t.iter().filter_map(|t| t["angle"].as_f64()).collect())
+        .unwrap_or_default();
+    match (angle, angles.as_slice()) {
+        (Some(a), _) => Ok(Some(a)),
+        (None, []) => Ok(None),
+        (None, [a]) => Ok(Some(*a)),
+        (None, _) => {
+            let list: Vec<String> = angles.iter().map(|a| a.to_string()).collect();
+            Err(Error::config(
+                "--angle",
+                format!(
+                    "{} calibrated the angles {}: choose one with --angle",
+                    path.display(),
+                    list.join(", ")
+                ),
+            ))
+        }
+    }
+}
+
+/// The scene a calibration report.json was calibrated on, at `angle` (or its own).
+fn scene_of_report(path: &Path, report: &serde_json::Value, angle: Option<f64>) -> Result<Scene> {
+    let scene = report.pointer("/config/scene").cloned().ok_or_else(|| {
         Error::input(
             path,
             0,
@@ -330,39 +399,18 @@ fn scene_of_report(path: &Path, angle: Option<f64>) -> Result<Scene> {
     })?;
     let mut scene: Scene = serde_json::from_value(scene)
         .map_err(|e| Error::input(path, 0, "config.scene", e.to_string()))?;
-    let angles: Vec<f64> = value
-        .pointer("/config/targets")
-        .and_then(|t| t.as_array())
-        .map(|t| t.iter().filter_map(|t| t["angle"].as_f64()).collect())
-        .unwrap_or_default();
-    scene.angle = match (angle, angles.as_slice()) {
-        (Some(a), _) => {
-            crate::flume::validate_angle("--angle", a)?;
-            a
-        }
-        (None, [a]) => *a,
-        (None, _) => {
-            let list: Vec<String> = angles.iter().map(|a| a.to_string()).collect();
-            return Err(Error::config(
-                "--angle",
-                format!(
-                    "{} calibrated the angles {}: choose one with --angle",
-                    path.display(),
-                    list.join(", ")
-                ),
-            ));
-        }
-    };
+    if let Some(a) = angle {
+        crate::flume::validate_angle("--angle", a)?;
+        scene.angle = a;
+    }
     scene.validate()?;
     Ok(scene)
 }
 
 /// The best friction (f_ss, f_sb, f_sw) of a calibration report.json.
 pub fn friction_from_report(path: &Path) -> Result<[f64; 3]> {
-    let text = crate::io::read_text(path)?;
-    let value: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| Error::input(path, e.line(), "report", e.to_string()))?;
-    let best = value
+    let best = read_report(path)?;
+    let best = best
         .pointer("/best/friction")
         .and_then(|v| v.as_array())
         .ok_or_else(|| {

@@ -552,20 +552,41 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Re
 pub fn locate_in_toml(path: &Path, text: &str, e: Error) -> Error {
     match e {
         Error::Config { field, message } => {
-            let line = toml_keys(text)
-                .find(|(_, key)| key == &field || key.ends_with(&format!(".{field}")))
-                .map_or(0, |(line, _)| line);
+            // the key itself, else the scene's in a calibration file, else any table's
+            let keys: Vec<(usize, String)> = toml_keys(text).collect();
+            let line_of = |wanted: &dyn Fn(&str) -> bool| {
+                keys.iter()
+                    .find(|(_, key)| wanted(key))
+                    .map(|(line, _)| *line)
+            };
+            let in_scene = format!("scene.{field}");
+            let suffix = format!(".{field}");
+            let line = line_of(&|k| k == field)
+                .or_else(|| line_of(&|k| k == in_scene))
+                .or_else(|| line_of(&|k| k.ends_with(&suffix)))
+                .unwrap_or(0);
             Error::input(path, line, field, message)
         }
         other => other,
     }
 }
 
-/// The keys written in a TOML text, as (1-based line, dotted key with its table's name).
+/// The keys written in a TOML text, as (1-based line, dotted key with its table's name):
+/// `key = ...` lines outside multi-line arrays, under the last `[table]` or `[[array]]`
+/// header. A line-based reading for messages only (a key inside an inline table or on an
+/// array's continuation line is not listed).
 fn toml_keys(text: &str) -> impl Iterator<Item = (usize, String)> + '_ {
     let mut table = String::new();
+    // brackets left open by earlier lines: inside a multi-line array
+    let mut open = 0usize;
     text.lines().enumerate().filter_map(move |(k, line)| {
-        let line = line.trim();
+        let line = line.split('#').next().unwrap_or("").trim();
+        let inside = open > 0;
+        let brackets = line.matches('[').count() as isize - line.matches(']').count() as isize;
+        open = open.saturating_add_signed(brackets);
+        if inside {
+            return None;
+        }
         if let Some(header) = line.strip_prefix('[') {
             let name = header
                 .trim_start_matches('[')
@@ -573,21 +594,20 @@ fn toml_keys(text: &str) -> impl Iterator<Item = (usize, String)> + '_ {
                 .next()
                 .unwrap_or("");
             table = name.trim().to_string();
+            open = 0;
             return None;
         }
         let (key, _) = line.split_once('=')?;
         let key = key.trim().trim_matches('"');
-        if key.is_empty() || key.starts_with('#') {
+        if key.is_empty() || key.contains(['{', '[', ' ']) {
             return None;
         }
-        Some((
-            k + 1,
-            if table.is_empty() {
-                key.to_string()
-            } else {
-                format!("{table}.{key}")
-            },
-        ))
+        let dotted = if table.is_empty() {
+            key.to_string()
+        } else {
+            format!("{table}.{key}")
+        };
+        Some((k + 1, dotted))
     })
 }
 

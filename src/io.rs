@@ -16,18 +16,26 @@ pub const LOCK_FILE: &str = ".flumecal.lock";
 /// Writes `bytes` to `path` atomically: temporary file, fsync, rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = temporary(path)?;
-    {
-        // errors name the file asked for, not its temporary
-        let mut f = File::create(&tmp).map_err(|e| Error::io(path, e))?;
-        f.write_all(bytes).map_err(|e| Error::io(path, e))?;
-        f.sync_all().map_err(|e| Error::io(path, e))?;
-    }
-    fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    let written = (|| {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    // errors name the file asked for, not its temporary, and leave no temporary behind
+    written.map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        Error::io(path, e)
+    })
 }
 
 /// Checks that `path` can be written (creating its folder), before long work that ends by
 /// writing it; leaves nothing behind.
 pub fn check_writable(path: &Path) -> Result<()> {
+    if path.is_dir() {
+        let e = std::io::Error::other("is a folder, not a file");
+        return Err(Error::io(path, e));
+    }
     let tmp = temporary(path)?;
     File::create(&tmp).map_err(|e| Error::io(path, e))?;
     fs::remove_file(&tmp).map_err(|e| Error::io(&tmp, e))

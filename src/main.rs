@@ -305,15 +305,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 until,
                 ..Default::default()
             };
-            let (files, last_frame) = commands::trajectories(&run, &tracers, &settings, &out)?;
+            let (files, warning) = commands::trajectories(&run, &tracers, &settings, &out)?;
             for f in files {
                 println!("wrote {}", f.display());
             }
-            if last_frame + settings.frame_tolerance < until {
-                eprintln!(
-                    "warning: the run's frames end at {last_frame} s, before --until {until} s; \
-                     the trajectories end there (rerun simulate with a later --until)"
-                );
+            if let Some(w) = warning {
+                eprintln!("warning: {w}");
             }
         }
     }

@@ -18,6 +18,15 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// Asserts that `o` exited with `code` and that its stderr holds every one of `needles`.
+fn assert_fails(o: &Output, code: i32, needles: &[&str]) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(code), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "`{n}` missing from: {err}");
+    }
+}
+
 /// A folder with a small packing (tests/data/small.toml, seed 1) and a measured curve.
 fn fixture() -> &'static PathBuf {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
@@ -84,12 +93,7 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
         out.to_str().unwrap(),
         "--quiet",
     ]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("bad.csv:4: field `t`"),
-        "{}",
-        stderr(&o)
-    );
+    assert_fails(&o, 2, &["bad.csv:4: field `t`"]);
     let o = run(&[
         "calibrate",
         "--angle",
@@ -99,12 +103,7 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("angle") && stderr(&o).contains("75"),
-        "{}",
-        stderr(&o)
-    );
+    assert_fails(&o, 2, &["angle", "75"]);
     let scene = dir.path().join("scene.toml");
     std::fs::write(
         &scene,
@@ -112,12 +111,7 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
     )
     .unwrap();
     let o = run(&["contact", "--config", scene.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("scene.toml:4") && stderr(&o).contains("colour"),
-        "{}",
-        stderr(&o)
-    );
+    assert_fails(&o, 2, &["scene.toml:4", "colour"]);
     let o = run(&[
         "simulate",
         "--packing",
@@ -127,8 +121,7 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("friction"), "{}", stderr(&o));
+    assert_fails(&o, 2, &["friction"]);
     // a negative angle is read as a number (and refused as one), more threads than cores
     // are refused naming the option
     let o = run(&[
@@ -140,12 +133,7 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
         "--out",
         "x",
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("angle") && stderr(&o).contains("-5"),
-        "{}",
-        stderr(&o)
-    );
+    assert_fails(&o, 2, &["angle", "-5"]);
     let o = run(&[
         "simulate",
         "--packing",
@@ -155,8 +143,7 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
         "--out",
         "x",
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--threads"), "{}", stderr(&o));
+    assert_fails(&o, 2, &["--threads"]);
 }
 
 #[test]
@@ -181,12 +168,7 @@ fn numerical_failure_exits_3_and_keeps_what_it_had() {
         out.to_str().unwrap(),
         "--quiet",
     ]);
-    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("numerical failure") && stderr(&o).contains("time step"),
-        "{}",
-        stderr(&o)
-    );
+    assert_fails(&o, 3, &["numerical failure", "time step"]);
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["stop"], "failed");
@@ -421,12 +403,7 @@ fn simulate_takes_the_friction_from_a_calibration_report() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("fake-report.json") && stderr(&o).contains("best.friction"),
-        "{}",
-        stderr(&o)
-    );
+    assert_fails(&o, 2, &["fake-report.json", "best.friction"]);
 }
 
 #[test]
@@ -476,13 +453,21 @@ fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_aga
     // several: --angle chooses, and without it the run is refused naming --angle
     write_report(&[19.0, 29.0]);
     let (o, _) = simulate(&[]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("--angle"), "{}", stderr(&o));
+    assert_fails(&o, 2, &["--angle"]);
     let (o, out) = simulate(&["--angle", "29"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["scene"]["angle"], 29.0);
+    // with --scene as well, the angle still follows the report (the file says 24)
+    let (o, _) = simulate(&["--scene", "tests/data/small.toml"]);
+    assert_fails(&o, 2, &["--angle"]);
+    write_report(&[19.0]);
+    let (o, out) = simulate(&["--scene", "tests/data/small.toml"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["scene"]["angle"], 19.0);
     // a packing that cannot be written is refused (before the settling), naming the file
     // asked for rather than a temporary
     // (a folder no one can create files in, root included: Linux's /proc)
@@ -501,6 +486,15 @@ fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_aga
         "{}",
         stderr(&o)
     );
+    let o = run(&[
+        "fill",
+        "--scene",
+        "tests/data/small.toml",
+        "--out",
+        dir.to_str().unwrap(), // a folder
+        "--quiet",
+    ]);
+    assert_fails(&o, 4, &["is a folder"]);
     // profiles at a station beyond the run's flume (0.1 m reservoir + 0.2 m) are refused
     let o = run(&[
         "profiles",
@@ -511,12 +505,7 @@ fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_aga
         "--out",
         dir.join("profiles-beyond").to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("x = 5 m") && stderr(&o).contains("0 to 0.3"),
-        "{}",
-        stderr(&o)
-    );
+    assert_fails(&o, 2, &["x = 5 m", "0 to 0.3"]);
     // a packing of another scene (200 spheres in the paper's flume) is refused, not run
     let o = run(&[
         "simulate",
@@ -528,12 +517,7 @@ fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_aga
         dir.join("wrong-scene").to_str().unwrap(),
         "--quiet",
     ]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("a24_s1.csv") && stderr(&o).contains("200 spheres"),
-        "{}",
-        stderr(&o)
-    );
+    assert_fails(&o, 2, &["a24_s1.csv", "200 spheres"]);
 }
 
 #[test]
@@ -576,7 +560,8 @@ fn trajectories_warn_when_the_run_ends_before_until() {
     let o = traj("0.5");
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
-        stderr(&o).contains("warning: the run's frames end at 0.02 s, before --until 0.5 s"),
+        stderr(&o).contains("warning: the run's frames end at 0.02 s, before --until 0.5 s")
+            && stderr(&o).contains("rerun simulate with --until 0.5"),
         "{}",
         stderr(&o)
     );

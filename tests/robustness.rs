@@ -192,6 +192,17 @@ fn listed_bad_inputs_get_precise_errors() {
     std::fs::write(&path, text).unwrap();
     let e = CalibrationConfig::from_file(&path).unwrap_err().to_string();
     assert!(e.contains("c.toml:5: field `bounds.f_ss`"), "{e}");
+    // the scene's key, not a target's of the same name; keys inside multi-line arrays and
+    // inline tables are not taken for keys
+    let text = "[[targets]]\nangle = 19\ndata = \"a.csv\"\n[scene]\nangle = 70\n";
+    std::fs::write(&path, text).unwrap();
+    let e = CalibrationConfig::from_file(&path).unwrap_err().to_string();
+    assert!(e.contains("c.toml:5: field `angle`"), "{e}");
+    let text = "targets = [\n  { angle = \"x\", data = \"a.csv\" },\n]\n";
+    let e = parse_toml::<CalibrationConfig>(Path::new("c.toml"), text)
+        .unwrap_err()
+        .to_string();
+    assert!(!e.contains("{ angle"), "{e}");
 }
 
 #[test]

@@ -645,8 +645,9 @@ impl Calibration<'_> {
             }
         });
         let names = ["f_ss", "f_sb", "f_sw"];
+        // with too few evaluations near the best, the ranges tell nothing (see the note)
         let poorly = (0..3)
-            .filter(|&k| relative[k] > 1.0 / 3.0)
+            .filter(|&k| near.len() >= FEW_NEAR_BEST && relative[k] > 1.0 / 3.0)
             .map(|k| names[k].to_string())
             .collect();
         let note = if noise.seeds.len() < 2 {

@@ -167,8 +167,8 @@ impl LocalPool {
             return Err(Error::config(
                 "search.workers",
                 format!(
-                    "{workers} workers, but this machine has {cores} cores: use at most \
-                     {cores} (0 = one per core)"
+                    "{workers} workers (search.workers or --workers), but this machine has \
+                     {cores} cores: use at most {cores} (0 = one per core)"
                 ),
             ));
         }
