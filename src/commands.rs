@@ -165,6 +165,21 @@ pub fn import_lammps(input: &Path, out: &Path, scene: &Scene) -> Result<usize> {
     Ok(p.len())
 }
 
+/// A warning when the packing at `packing_path` was settled (by `fill`, per its JSON
+/// record) at another angle than `scene`'s: the run then starts from a packing that is not at
+/// rest under its gravity. None without a readable record.
+pub fn packing_angle_warning(packing_path: &Path, scene: &Scene) -> Option<String> {
+    let record = packing::read_record(packing_path).ok().flatten()?;
+    let (settled, run) = (record.scene.angle, scene.angle);
+    ((settled - run).abs() > 1e-9).then(|| {
+        format!(
+            "{} was settled at {settled} degrees and this run tilts it to {run}; a packing \
+             settled at {run} (`flumecal fill --angle {run}`) starts at rest",
+            packing_path.display()
+        )
+    })
+}
+
 /// `flumecal simulate`: a forward run into `out`, with an A(t)/A0 plot (against `data` if given).
 pub fn simulate(
     scene: &Scene,

@@ -246,6 +246,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 stop_early: !no_early_stop,
                 ..Default::default()
             };
+            if let Some(w) = commands::packing_angle_warning(&packing, &scene) {
+                eprintln!("warning: {w}");
+            }
             let s = commands::simulate(&scene, &packing, &options, &out, data.as_deref(), quiet)?;
             println!(
                 "{}: t = {:.3} s, {} steps, {:.1} s wall, {:.3e} particle-steps/s, A/A0 = {:.4}, stop: {:?}",

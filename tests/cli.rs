@@ -450,6 +450,12 @@ fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_aga
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let expected = scene.clone().with_friction([0.32, 0.22, 0.12]).unwrap();
     assert_eq!(summary["scene"], serde_json::to_value(&expected).unwrap());
+    // the packing was settled at 24 degrees (its record says so): the run at 19 warns
+    assert!(
+        stderr(&o).contains("was settled at 24 degrees and this run tilts it to 19"),
+        "{}",
+        stderr(&o)
+    );
     // several: --angle chooses, and without it the run is refused naming --angle
     write_report(&[19.0, 29.0]);
     let (o, _) = simulate(&[]);
