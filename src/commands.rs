@@ -5,7 +5,7 @@ use crate::error::{Error, Result};
 use crate::flume::Scene;
 use crate::measure::{curve, profiles, trajectories};
 use crate::packing;
-use crate::simulate::{self, ForwardOptions, Summary};
+use crate::simulate::{self, ForwardOptions, StopReason, Summary};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -26,13 +26,8 @@ pub fn load_scene(path: Option<&Path>, angle: Option<f64>) -> Result<Scene> {
 /// Runs this process's simulations on `threads` threads (0 = one per core; more than the
 /// machine's cores is an error). Call before anything else uses rayon.
 pub fn use_threads(threads: usize) -> Result<()> {
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if threads > cores {
-        return Err(Error::config(
-            "--threads",
-            format!("{threads} threads, but this machine has {cores} cores"),
-        ));
-    }
+    crate::engine::team::threads_for("--threads", threads)?;
+    // 0 lets rayon choose: RAYON_NUM_THREADS, else one per core
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build_global()
@@ -191,19 +186,7 @@ pub fn simulate(
 ) -> Result<Summary> {
     let measured = data.map(curve::read_area_curve).transpose()?;
     let packing = packing::read(packing_path, scene)?;
-    if packing.len() != scene.sphere_count() {
-        return Err(Error::input(
-            packing_path,
-            0,
-            "spheres",
-            format!(
-                "{} spheres where the scene has {}: a packing of another scene? (--scene, \
-                 --report)",
-                packing.len(),
-                scene.sphere_count()
-            ),
-        ));
-    }
+    packing.check_count(packing_path, scene)?;
     let result = simulate::run_forward(scene, &packing, packing_path, options, out, quiet);
     // the plot is drawn from what was written, also after a failure
     let area = read_area_samples(&out.join("area.csv"))?;
@@ -243,8 +226,8 @@ pub fn profiles(
         Some(m) => settings.clone().including(m),
         None => settings.clone(),
     };
-    if let Some(scene) = run_scene(run)? {
-        let end = scene.flume_end();
+    if let Some(summary) = run_summary(run)? {
+        let end = summary.scene.flume_end();
         if let Some(x) = settings.xs.iter().find(|x| !(0.0..=end).contains(*x)) {
             return Err(Error::config(
                 "--x",
@@ -272,7 +255,7 @@ pub fn profiles(
 }
 
 /// The `summary.json` of a forward run in folder `run` (None without one).
-fn run_summary(run: &Path) -> Result<Option<serde_json::Value>> {
+fn run_summary(run: &Path) -> Result<Option<Summary>> {
     let path = run.join("summary.json");
     if !path.exists() {
         return Ok(None);
@@ -281,16 +264,6 @@ fn run_summary(run: &Path) -> Result<Option<serde_json::Value>> {
     serde_json::from_str(&text)
         .map(Some)
         .map_err(|e| Error::input(&path, e.line(), "summary", e.to_string()))
-}
-
-/// The scene of a forward run in folder `run`, from its `summary.json` (None without one).
-fn run_scene(run: &Path) -> Result<Option<Scene>> {
-    let Some(summary) = run_summary(run)? else {
-        return Ok(None);
-    };
-    serde_json::from_value(summary["scene"].clone())
-        .map(Some)
-        .map_err(|e| Error::input(run.join("summary.json"), 0, "scene", e.to_string()))
 }
 
 /// `flumecal trajectories`: follows tracers through a run's frames.
@@ -317,16 +290,12 @@ pub fn trajectories(
         return Ok((files, None));
     }
     let summary = run_summary(run)?;
-    let stop = summary
-        .as_ref()
-        .and_then(|s| s["stop"].as_str().map(str::to_string));
-    let reached = summary
-        .as_ref()
-        .and_then(|s| s["simulated_time"].as_f64())
-        .unwrap_or(last_frame);
-    let why = match stop.as_deref() {
-        Some(stop @ ("reservoir_empty" | "at_rest")) => format!(
-            "the run stopped early ({stop}); rerun simulate with --no-early-stop --until {until}"
+    let stop = summary.as_ref().map(|s| s.stop);
+    let reached = summary.map_or(last_frame, |s| s.simulated_time);
+    let why = match stop {
+        Some(stop @ (StopReason::ReservoirEmpty | StopReason::AtRest)) => format!(
+            "the run stopped early ({stop:?}); rerun simulate with --no-early-stop --until \
+             {until}"
         ),
         _ if reached + settings.frame_tolerance < until => {
             format!("the run ended at {reached} s; rerun simulate with --until {until}")
@@ -356,8 +325,8 @@ pub fn forward_scene(
             None => Ok(scene),
         };
     };
-    let best = friction_from_report(report)?;
     let value = read_report(report)?;
+    let best = best_friction(report, &value)?;
     let angle = report_angle(report, &value, angle)?;
     let scene = match scene {
         Some(path) => load_scene(Some(path), angle)?,
@@ -422,10 +391,9 @@ fn scene_of_report(path: &Path, report: &serde_json::Value, angle: Option<f64>) 
     Ok(scene)
 }
 
-/// The best friction (f_ss, f_sb, f_sw) of a calibration report.json.
-pub fn friction_from_report(path: &Path) -> Result<[f64; 3]> {
-    let best = read_report(path)?;
-    let best = best
+/// The best friction (f_ss, f_sb, f_sw) of the calibration report `report` read from `path`.
+fn best_friction(path: &Path, report: &serde_json::Value) -> Result<[f64; 3]> {
+    let best = report
         .pointer("/best/friction")
         .and_then(|v| v.as_array())
         .ok_or_else(|| {

@@ -553,18 +553,17 @@ pub fn locate_in_toml(path: &Path, text: &str, e: Error) -> Error {
     match e {
         Error::Config { field, message } => {
             // the key itself, else the scene's in a calibration file, else any table's
-            let keys: Vec<(usize, String)> = toml_keys(text).collect();
-            let line_of = |wanted: &dyn Fn(&str) -> bool| {
-                keys.iter()
-                    .find(|(_, key)| wanted(key))
-                    .map(|(line, _)| *line)
+            let (in_scene, suffix) = (format!("scene.{field}"), format!(".{field}"));
+            let rank = |key: &str| match key {
+                k if k == field => Some(0),
+                k if k == in_scene => Some(1),
+                k if k.ends_with(&suffix) => Some(2),
+                _ => None,
             };
-            let in_scene = format!("scene.{field}");
-            let suffix = format!(".{field}");
-            let line = line_of(&|k| k == field)
-                .or_else(|| line_of(&|k| k == in_scene))
-                .or_else(|| line_of(&|k| k.ends_with(&suffix)))
-                .unwrap_or(0);
+            let line = toml_keys(text)
+                .filter_map(|(line, key)| Some((rank(&key)?, line)))
+                .min()
+                .map_or(0, |(_, line)| line);
             Error::input(path, line, field, message)
         }
         other => other,

@@ -50,6 +50,23 @@ pub struct Packing {
 }
 
 impl Packing {
+    /// Checks that this packing, read from `file`, has as many spheres as `scene`.
+    pub fn check_count(&self, file: &Path, scene: &Scene) -> Result<()> {
+        if self.len() == scene.sphere_count() {
+            return Ok(());
+        }
+        Err(Error::input(
+            file,
+            0,
+            "spheres",
+            format!(
+                "{} spheres where the scene has {}: a packing of another scene?",
+                self.len(),
+                scene.sphere_count()
+            ),
+        ))
+    }
+
     /// Number of spheres.
     pub fn len(&self) -> usize {
         self.centres.len()

@@ -317,12 +317,15 @@ fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Pac
         for t in &cfg.targets {
             // filled with the scene's own friction, as `flumecal fill` does (the bundled
             // packings too): without friction the pour bounces over the reservoir's walls
-            let mut scene = cfg.scene.clone();
-            scene.angle = t.angle;
+            let scene = scene_for(cfg, t.angle, cfg.scene.pairs.friction());
             let name = format!("a{}_s{seed}.csv", t.angle);
             let found = dirs.iter().map(|d| d.join(&name)).find(|f| f.exists());
             let packing = match found {
-                Some(f) => packing::read(&f, &scene)?,
+                Some(f) => {
+                    let packing = packing::read(&f, &scene)?;
+                    packing.check_count(&f, &scene)?;
+                    packing
+                }
                 None => {
                     progress.bar.set_message(format!("filling packing {name}"));
                     let (pk, record) = packing::fill(&scene, seed, progress.quiet)?;
@@ -330,16 +333,6 @@ fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Pac
                     pk
                 }
             };
-            if packing.len() != scene.sphere_count() {
-                return Err(Error::config(
-                    "packing_dir",
-                    format!(
-                        "packing {name} has {} spheres where the scene has {}",
-                        packing.len(),
-                        scene.sphere_count()
-                    ),
-                ));
-            }
             let key = crate::simulate::fingerprint(&(&packing.centres, &packing.diameters));
             row.push((Arc::new(packing), key));
         }

@@ -162,24 +162,8 @@ impl LocalPool {
     /// A pool of `workers` threads (0 = one per core); more than the machine's cores is an
     /// error (DEM runs on shared cores only slow each other down).
     pub fn new(workers: usize) -> Result<Self> {
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        if workers > cores {
-            return Err(Error::config(
-                "search.workers",
-                format!(
-                    "{workers} workers (search.workers or --workers), but this machine has \
-                     {cores} cores: use at most {cores} (0 = one per core)"
-                ),
-            ));
-        }
-        Ok(LocalPool {
-            workers: if workers == 0 { cores } else { workers },
-        })
-    }
-
-    /// Worker threads of this pool.
-    pub fn workers(&self) -> usize {
-        self.workers
+        let workers = crate::engine::team::threads_for("search.workers (--workers)", workers)?;
+        Ok(LocalPool { workers })
     }
 }
 

@@ -17,6 +17,27 @@ use std::ops::Range;
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 
+/// The machine's cores available to this process (1 when unknown).
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// `threads` asked for by `setting` (0 = one per core), resolved: more than [`cores`] is an
+/// error, since threads on shared cores only wait on each other.
+pub fn threads_for(setting: &str, threads: usize) -> crate::error::Result<usize> {
+    let cores = cores();
+    if threads > cores {
+        return Err(crate::error::Error::config(
+            setting,
+            format!(
+                "{threads} threads, but this machine has {cores} cores: use at most {cores} \
+                 (0 = one per core)"
+            ),
+        ));
+    }
+    Ok(if threads == 0 { cores } else { threads })
+}
+
 /// The work of one pass: called once with each member index.
 type Task = dyn Fn(usize) + Sync;
 
