@@ -416,16 +416,34 @@ fn best_friction(path: &Path, report: &serde_json::Value) -> Result<[f64; 3]> {
     Ok([f[0], f[1], f[2]])
 }
 
+/// Command-line settings that override a calibration config's.
+#[derive(Debug, Clone, Default)]
+pub struct CalibrateOverrides {
+    /// `--workers`.
+    pub workers: Option<usize>,
+    /// `--packing-dir`.
+    pub packing_dir: Option<PathBuf>,
+    /// `--strategy`.
+    pub strategy: Option<crate::calibrate::strategy::StrategyKind>,
+    /// `--max-evaluations`.
+    pub max_evaluations: Option<usize>,
+}
+
 /// `flumecal calibrate`: assembles and validates the configuration, then calibrates.
 pub fn calibrate(
     angles: &[f64],
     data: &[PathBuf],
     config: Option<&Path>,
     out: &Path,
-    workers: Option<usize>,
-    packing_dir: Option<PathBuf>,
+    overrides: CalibrateOverrides,
     quiet: bool,
 ) -> Result<crate::calibrate::Report> {
+    let CalibrateOverrides {
+        workers,
+        packing_dir,
+        strategy,
+        max_evaluations,
+    } = overrides;
     use crate::calibrate::config::{CalibrationConfig, Target};
     let mut cfg = match config {
         Some(p) => CalibrationConfig::from_file(p)?,
@@ -457,6 +475,14 @@ pub fn calibrate(
     if packing_dir.is_some() {
         cfg.packing_dir = packing_dir;
     }
+    if let Some(s) = strategy {
+        cfg.search.strategy = s;
+    }
+    if let Some(n) = max_evaluations {
+        cfg.search.max_evaluations = n;
+    }
+    // the command line's values are checked as the config's are
+    cfg.validate()?;
     let runner = crate::calibrate::runner::LocalPool::new(cfg.search.workers)?;
     crate::calibrate::calibrate(cfg, out, &runner, quiet)
 }

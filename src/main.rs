@@ -132,6 +132,13 @@ enum Command {
         /// Folder of ready packings `a{angle}_s{seed}.csv` (e.g. data/packings), overriding the config.
         #[arg(long)]
         packing_dir: Option<PathBuf>,
+        /// Search strategy, overriding the config: grid-nm (the paper's grid + Nelder-Mead) or
+        /// bayes (Gaussian-process surrogate with a posterior).
+        #[arg(long, value_enum)]
+        strategy: Option<flumecal::calibrate::strategy::StrategyKind>,
+        /// Evaluation budget (search and repeats), overriding the config.
+        #[arg(long)]
+        max_evaluations: Option<usize>,
         /// No progress bars.
         #[arg(long)]
         quiet: bool,
@@ -268,17 +275,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             workers,
             packing_dir,
+            strategy,
+            max_evaluations,
             quiet,
         } => {
-            let report = commands::calibrate(
-                &angle,
-                &data,
-                config.as_deref(),
-                &out,
+            let overrides = commands::CalibrateOverrides {
                 workers,
                 packing_dir,
-                quiet,
-            )?;
+                strategy,
+                max_evaluations,
+            };
+            let report =
+                commands::calibrate(&angle, &data, config.as_deref(), &out, overrides, quiet)?;
             print!("{}", flumecal::calibrate::summary_text(&report));
             println!("report: {}", out.join("report.json").display());
         }

@@ -445,6 +445,116 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
     })
 }
 
+/// Corner plot of a posterior sample: the marginal of each free coefficient (histogram of
+/// `points`, the credible interval as red lines) on the diagonal, pairs as scatter below it,
+/// with the best evaluated point (black cross) and the MAP (red circle).
+pub fn plot_corner(
+    path: &Path,
+    points: &[[f64; 3]],
+    bounds: [[f64; 2]; 3],
+    posterior: &crate::calibrate::posterior::Posterior,
+    best: [f64; 3],
+) -> Result<()> {
+    use crate::calibrate::posterior::{free_axes, NAMES};
+    let free = free_axes(bounds);
+    let d = free.len().max(1);
+    let size = 280 * d as u32 + 40;
+    render(path, (size, size), |root| {
+        let root = root.titled(
+            &format!(
+                "posterior ({:.0} % intervals in red, best evaluated x, MAP o)",
+                100.0 * posterior.level
+            ),
+            (FONT, 18),
+        )?;
+        let panels = root.split_evenly((d, d));
+        for (i, &a) in free.iter().enumerate() {
+            for (j, &b) in free.iter().enumerate() {
+                let area = &panels[i * d + j];
+                let xr = bounds[b][0]..bounds[b][1];
+                if i == j {
+                    let bins = 30;
+                    let width = (bounds[a][1] - bounds[a][0]) / bins as f64;
+                    let mut counts = vec![0usize; bins];
+                    for p in points {
+                        let k = (((p[a] - bounds[a][0]) / width) as usize).min(bins - 1);
+                        counts[k] += 1;
+                    }
+                    let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
+                    let mut chart = ChartBuilder::on(area)
+                        .margin(8)
+                        .x_label_area_size(35)
+                        .y_label_area_size(40)
+                        .build_cartesian_2d(xr.clone(), 0.0..top)?;
+                    chart
+                        .configure_mesh()
+                        .x_desc(NAMES[a])
+                        .y_desc("samples")
+                        .x_labels(5)
+                        .y_labels(3)
+                        .label_style((FONT, 12))
+                        .draw()?;
+                    let c = colour(0);
+                    chart.draw_series(counts.iter().enumerate().map(|(k, &n)| {
+                        let x0 = bounds[a][0] + k as f64 * width;
+                        Rectangle::new([(x0, 0.0), (x0 + width, n as f64)], c.mix(0.6).filled())
+                    }))?;
+                    let r = colour(1);
+                    for x in posterior.intervals[a] {
+                        chart.draw_series(LineSeries::new(
+                            vec![(x, 0.0), (x, top)],
+                            r.stroke_width(2),
+                        ))?;
+                    }
+                    chart.draw_series(LineSeries::new(
+                        vec![(best[a], 0.0), (best[a], top)],
+                        BLACK.stroke_width(1),
+                    ))?;
+                } else if i > j {
+                    let yr = bounds[a][0]..bounds[a][1];
+                    let mut chart = ChartBuilder::on(area)
+                        .margin(8)
+                        .x_label_area_size(35)
+                        .y_label_area_size(40)
+                        .build_cartesian_2d(xr.clone(), yr)?;
+                    chart
+                        .configure_mesh()
+                        .x_desc(NAMES[b])
+                        .y_desc(NAMES[a])
+                        .x_labels(5)
+                        .y_labels(5)
+                        .label_style((FONT, 12))
+                        .draw()?;
+                    let c = colour(0);
+                    chart.draw_series(
+                        points
+                            .iter()
+                            .map(|p| Circle::new((p[b], p[a]), 1, c.mix(0.3).filled())),
+                    )?;
+                    chart.draw_series(std::iter::once(Cross::new(
+                        (best[b], best[a]),
+                        6,
+                        BLACK.stroke_width(2),
+                    )))?;
+                    chart.draw_series(std::iter::once(Circle::new(
+                        (posterior.map[b], posterior.map[a]),
+                        5,
+                        colour(1).stroke_width(2),
+                    )))?;
+                } else {
+                    let r = posterior.correlation[a][b];
+                    area.draw(&Text::new(
+                        format!("corr({}, {}) = {r:+.2}", NAMES[b], NAMES[a]),
+                        (20, 120),
+                        (FONT, 15),
+                    ))?;
+                }
+            }
+        }
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,6 +2,7 @@
 //! seeds. Read from TOML (`--config`) or assembled from the command line, and validated
 //! before any simulation starts.
 
+use super::strategy::StrategyKind;
 use crate::contact::{validate_friction, MAX_FRICTION};
 use crate::error::{Error, Result};
 use crate::flume::{parse_toml, validate_angle, Scene};
@@ -71,10 +72,14 @@ impl Bounds {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Search {
+    /// `"grid-nm"` (grid screening then Nelder-Mead, the paper's method) or `"bayes"`
+    /// (Gaussian-process surrogate, expected improvement, posterior).
+    pub strategy: StrategyKind,
     /// Grid levels per coefficient in the screening (1 = the middle of the range).
     #[serde(deserialize_with = "exactly")]
     pub grid_levels: [usize; 3],
-    /// Evaluations run at once (fixed, so that results do not depend on the machine).
+    /// Evaluations run at once (fixed, so that results do not depend on the machine; 0 = the
+    /// runner's parallel slots).
     pub batch_size: usize,
     /// Worker threads of the local pool (0 = one per core).
     pub workers: usize,
@@ -92,6 +97,36 @@ pub struct Search {
     pub failure_penalty: f64,
     /// Use only measured points up to this time (s); `None` uses the whole curve.
     pub window_end: Option<f64>,
+    /// Bayesian search: points of the Latin hypercube start (0 = 2 d + 2 for d free
+    /// coefficients, rounded up to whole batches).
+    pub initial_points: usize,
+    /// Bayesian search: seed of the design and the acquisition's candidates.
+    pub seed: u64,
+    /// Bayesian search: stop when the best expected improvement is below this times the
+    /// surrogate's noise standard deviation.
+    pub ei_tolerance: f64,
+}
+
+/// How the posterior is computed and summarised.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PosteriorSettings {
+    /// Credible level of the reported intervals.
+    pub level: f64,
+    /// Measurement standard deviation of A/A0 (image segmentation, gate timing).
+    pub area_sigma: f64,
+    /// Quasi-random samples per stage.
+    pub samples: usize,
+}
+
+impl Default for PosteriorSettings {
+    fn default() -> Self {
+        PosteriorSettings {
+            level: 0.9,
+            area_sigma: 0.005,
+            samples: 16384,
+        }
+    }
 }
 
 impl Default for Search {
@@ -107,6 +142,10 @@ impl Default for Search {
             early_stopping: true,
             failure_penalty: 10.0,
             window_end: None,
+            strategy: StrategyKind::GridNm,
+            initial_points: 0,
+            seed: 1,
+            ei_tolerance: 0.05,
         }
     }
 }
@@ -128,6 +167,8 @@ pub struct CalibrationConfig {
     pub packing_seeds: Vec<u64>,
     /// Folder of ready packings named `a{angle}_s{seed}.csv` (searched before filling anew).
     pub packing_dir: Option<PathBuf>,
+    /// The posterior's settings.
+    pub posterior: PosteriorSettings,
 }
 
 impl Default for CalibrationConfig {
@@ -139,6 +180,7 @@ impl Default for CalibrationConfig {
             search: Search::default(),
             packing_seeds: vec![1, 2, 3],
             packing_dir: None,
+            posterior: PosteriorSettings::default(),
         }
     }
 }
@@ -242,8 +284,36 @@ impl CalibrationConfig {
                 "each level count must be 1 to 10",
             ));
         }
-        if s.batch_size == 0 || s.batch_size > 256 {
-            return Err(Error::config("search.batch_size", "must be 1 to 256"));
+        if s.batch_size > 256 {
+            return Err(Error::config(
+                "search.batch_size",
+                "must be 0 (the runner's slots) to 256",
+            ));
+        }
+        if !(s.ei_tolerance.is_finite() && s.ei_tolerance >= 0.0) {
+            return Err(Error::config(
+                "search.ei_tolerance",
+                "must be a finite number >= 0",
+            ));
+        }
+        if s.initial_points > 1000 {
+            return Err(Error::config("search.initial_points", "must be 0 to 1000"));
+        }
+        let p = &self.posterior;
+        if !(p.level > 0.0 && p.level < 1.0) {
+            return Err(Error::config(
+                "posterior.level",
+                "must lie between 0 and 1 (e.g. 0.9)",
+            ));
+        }
+        if !(p.area_sigma.is_finite() && (0.0..=1.0).contains(&p.area_sigma)) {
+            return Err(Error::config(
+                "posterior.area_sigma",
+                "must be a standard deviation of A/A0 in [0, 1]",
+            ));
+        }
+        if !(256..=1 << 20).contains(&p.samples) {
+            return Err(Error::config("posterior.samples", "must be 256 to 1048576"));
         }
         if !(s.nelder_mead_tolerance.is_finite() && s.nelder_mead_tolerance > 0.0) {
             return Err(Error::config(

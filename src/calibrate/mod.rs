@@ -2,7 +2,9 @@
 //!
 //! - [`config`]: targets, bounds, search settings, validated before any run;
 //! - [`runner`]: evaluations as pure, hashed jobs; a local parallel pool; the result store;
-//! - [`search`]: grid screening and bounded Nelder-Mead;
+//! - [`strategy`]: what to evaluate next: grid screening, Nelder-Mead, the Bayesian search;
+//! - [`gp`]: the Gaussian-process surrogate; [`design`]: Latin hypercubes and Halton points;
+//! - [`posterior`]: the posterior of the friction on a surrogate of the likelihood;
 //! - this module: the calibration itself and its report.
 //!
 //! Objective: for each target angle the mean square difference between simulated and
@@ -17,8 +19,11 @@
 //! a fixed size, so the record is the same on any machine and after any resume.
 
 pub mod config;
+pub mod design;
+pub mod gp;
+pub mod posterior;
 pub mod runner;
-pub mod search;
+pub mod strategy;
 
 use crate::error::{Error, Result};
 use crate::io;
@@ -27,10 +32,10 @@ use config::{CalibrationConfig, Prepared};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use runner::{Job, RunObserver, RunResult, Runner, Store};
 use serde::{Deserialize, Serialize};
-use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
+use strategy::{Evaluator, GridThenNelderMead, Strategy, StrategyKind, Trial};
 
 /// Which stage made an evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -40,6 +45,10 @@ pub enum Stage {
     Grid,
     /// Nelder-Mead refinement.
     NelderMead,
+    /// Space-filling start of the Bayesian search.
+    Design,
+    /// Point chosen by the Bayesian search's acquisition.
+    Acquisition,
     /// Repeat of the best on another packing seed.
     Repeat,
 }
@@ -169,6 +178,26 @@ pub struct Report {
     pub reused: usize,
     /// Wall time of this invocation (s).
     pub wall_seconds: f64,
+    /// Evaluations in units of complete ones: an early-stopped run counts its share of the
+    /// steps of a complete run (reused ones included: they are the calibration's cost).
+    #[serde(default)]
+    pub run_equivalents: f64,
+    /// The posterior of the friction (uniform prior on the bounds, likelihood of the
+    /// residuals on a surrogate); absent when too few runs finished.
+    #[serde(default)]
+    pub posterior: Option<posterior::Posterior>,
+    /// What the Bayesian search did, batch by batch (absent for grid-nm).
+    #[serde(default)]
+    pub search_log: Option<SearchLog>,
+}
+
+/// The Bayesian search's record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SearchLog {
+    /// Each acquisition batch.
+    pub batches: Vec<strategy::bayes::BatchLog>,
+    /// Why the search ended.
+    pub stopped_by: String,
 }
 
 /// Progress display: one bar for evaluations, one line per run in flight.
@@ -270,12 +299,17 @@ pub fn calibrate(
     let _lock = io::DirLock::acquire(out)?;
     let wall = Instant::now();
     let s = &prepared.config.search;
-    let grid_points: usize = s.grid_levels.iter().product();
-    let planned = (grid_points
-        + 4
-        + s.nelder_mead_iterations as usize * s.nelder_mead_starts
-        + prepared.config.packing_seeds.len())
-    .min(s.max_evaluations);
+    let planned = match s.strategy {
+        StrategyKind::GridNm => {
+            let grid_points: usize = s.grid_levels.iter().product();
+            (grid_points
+                + 4
+                + s.nelder_mead_iterations as usize * s.nelder_mead_starts
+                + prepared.config.packing_seeds.len())
+            .min(s.max_evaluations)
+        }
+        StrategyKind::Bayes => s.max_evaluations,
+    };
     let progress = Progress::new(planned as u64, quiet);
     let packings = prepare_packings(&prepared, out, &progress)?;
     let mut c = Calibration {
@@ -288,11 +322,10 @@ pub fn calibrate(
         evaluations: Vec::new(),
         progress,
     };
-    c.screen()?;
-    c.refine()?;
+    let search_log = c.search()?;
     let noise = c.repeat_best()?;
     c.progress.bar.finish_and_clear();
-    let report = c.report(noise, wall.elapsed().as_secs_f64())?;
+    let report = c.report(noise, search_log, wall.elapsed().as_secs_f64())?;
     Ok(report)
 }
 
@@ -348,15 +381,65 @@ fn scene_for(cfg: &CalibrationConfig, angle: f64, friction: [f64; 3]) -> crate::
     s
 }
 
+impl Evaluator for Calibration<'_> {
+    fn bounds(&self) -> [[f64; 2]; 3] {
+        self.prepared.config.bounds.as_array()
+    }
+
+    fn budget_left(&self) -> usize {
+        self.evaluations_left()
+    }
+
+    fn batch_size(&self) -> usize {
+        match self.prepared.config.search.batch_size {
+            0 => self.runner.slots(),
+            n => n,
+        }
+    }
+
+    fn evaluate(
+        &mut self,
+        points: &[[f64; 3]],
+        stage: Stage,
+        stop_above: f64,
+    ) -> Result<Vec<Trial>> {
+        let n = points.len().min(self.evaluations_left());
+        Ok(self
+            .evaluate_on(&points[..n], 0, stop_above, stage)?
+            .iter()
+            .map(Evaluation::trial)
+            .collect())
+    }
+
+    fn trials(&self) -> Vec<Trial> {
+        self.evaluations
+            .iter()
+            .filter(|e| e.stage != Stage::Repeat)
+            .map(Evaluation::trial)
+            .collect()
+    }
+}
+
+impl Evaluation {
+    /// As a strategy sees it.
+    pub fn trial(&self) -> Trial {
+        Trial {
+            friction: self.friction,
+            objective: self.objective,
+            stopped_early: self.stopped_early,
+            failed: self.failed,
+        }
+    }
+}
+
 /// A short label of a friction set.
 fn label(f: [f64; 3]) -> String {
     format!("f_ss={:.4} f_sb={:.4} f_sw={:.4}", f[0], f[1], f[2])
 }
 
 impl Calibration<'_> {
-    /// Evaluations left to screening and refinement (the repeats on the other packing seeds
-    /// are reserved).
-    fn budget_left(&self) -> usize {
+    /// Evaluations left to the search (the repeats on the other packing seeds are reserved).
+    fn evaluations_left(&self) -> usize {
         let cfg = &self.prepared.config;
         let reserved = cfg.packing_seeds.len() - 1;
         cfg.search
@@ -378,7 +461,7 @@ impl Calibration<'_> {
 
     /// Evaluates friction sets on packing seed `seed_index`, stopping runs whose objective
     /// exceeds `stop_above`.
-    fn evaluate(
+    fn evaluate_on(
         &mut self,
         frictions: &[[f64; 3]],
         seed_index: usize,
@@ -507,69 +590,39 @@ impl Calibration<'_> {
         Ok(out)
     }
 
-    /// Stage 1: the grid, in batches of fixed size, each stopping early against the best of
-    /// the batches before it.
-    fn screen(&mut self) -> Result<()> {
-        let cfg = &self.prepared.config;
-        let points = search::grid(cfg.bounds.as_array(), cfg.search.grid_levels);
-        let batch = cfg.search.batch_size;
-        for chunk in points.chunks(batch) {
-            let n = chunk.len().min(self.budget_left());
-            if n == 0 {
-                break;
-            }
-            let threshold = self.best().map_or(f64::INFINITY, |b| b.objective);
-            self.evaluate(&chunk[..n], 0, threshold, Stage::Grid)?;
-        }
-        Ok(())
-    }
-
-    /// Stage 2: Nelder-Mead from the best distinct grid points.
-    fn refine(&mut self) -> Result<()> {
-        let cfg = self.prepared.config.clone();
-        let mut starts: Vec<Evaluation> = self
-            .evaluations
-            .iter()
-            .filter(|e| !e.stopped_early && !e.failed)
-            .cloned()
-            .collect();
-        starts.sort_by(|a, b| {
-            a.objective
-                .total_cmp(&b.objective)
-                .then(a.index.cmp(&b.index))
-        });
-        for start in starts.into_iter().take(cfg.search.nelder_mead_starts) {
-            if self.budget_left() < 4 {
-                break; // the initial simplex needs 4 evaluations
-            }
-            let cell = RefCell::new((&mut *self, None::<Error>));
-            let cost = |f: [f64; 3]| -> Option<f64> {
-                let mut guard = cell.borrow_mut();
-                let (calib, err) = &mut *guard;
-                if calib.budget_left() == 0 || err.is_some() {
-                    return None;
+    /// Runs the configured strategy; the Bayesian search's record for the report.
+    fn search(&mut self) -> Result<Option<SearchLog>> {
+        let s = self.prepared.config.search.clone();
+        match s.strategy {
+            StrategyKind::GridNm => {
+                GridThenNelderMead {
+                    grid: strategy::grid::GridScreening {
+                        levels: s.grid_levels,
+                        early_stopping: s.early_stopping,
+                    },
+                    refinement: strategy::nelder_mead::NelderMeadRefinement {
+                        starts: s.nelder_mead_starts,
+                        iterations: s.nelder_mead_iterations,
+                        tolerance: s.nelder_mead_tolerance,
+                    },
                 }
-                // repeated points are answered by the store without simulating
-                match calib.evaluate(&[f], 0, f64::INFINITY, Stage::NelderMead) {
-                    Ok(e) => Some(e[0].objective),
-                    Err(e) => {
-                        *err = Some(e);
-                        None
-                    }
-                }
-            };
-            search::nelder_mead(
-                start.friction,
-                cfg.bounds.as_array(),
-                cfg.search.nelder_mead_iterations,
-                cfg.search.nelder_mead_tolerance,
-                &cost,
-            );
-            if let (_, Some(e)) = cell.into_inner() {
-                return Err(e);
+                .run(self)?;
+                Ok(None)
+            }
+            StrategyKind::Bayes => {
+                let mut bayes = strategy::bayes::BayesianSearch {
+                    initial_points: s.initial_points,
+                    seed: s.seed,
+                    ei_tolerance: s.ei_tolerance,
+                    ..Default::default()
+                };
+                bayes.run(self)?;
+                Ok(Some(SearchLog {
+                    batches: bayes.log,
+                    stopped_by: bayes.stopped_by,
+                }))
             }
         }
-        Ok(())
     }
 
     /// The best on every other packing seed.
@@ -583,7 +636,7 @@ impl Calibration<'_> {
         let seeds = self.prepared.config.packing_seeds.clone();
         let mut objectives = vec![best.objective];
         for k in 1..seeds.len() {
-            let e = self.evaluate(&[best.friction], k, f64::INFINITY, Stage::Repeat)?;
+            let e = self.evaluate_on(&[best.friction], k, f64::INFINITY, Stage::Repeat)?;
             objectives.push(e[0].objective);
         }
         let n = objectives.len() as f64;
@@ -604,7 +657,147 @@ impl Calibration<'_> {
         })
     }
 
-    fn report(&self, noise: NoiseFloor, wall_seconds: f64) -> Result<Report> {
+    /// The simulated A/A0 of friction `f` on packing seed index `k` for target `t`, when a
+    /// complete run of it is stored.
+    fn stored_curve(&self, f: [f64; 3], k: usize, t: usize) -> Option<Vec<f64>> {
+        let cfg = &self.prepared.config;
+        let curve = &self.prepared.curves[t];
+        let (packing, key) = &self.packings[k][t];
+        let job = Job {
+            scene: scene_for(cfg, cfg.targets[t].angle, f),
+            packing: packing.clone(),
+            packing_key: key.clone(),
+            times: curve.times.clone(),
+            measured: curve.ratios.clone(),
+            stop_above: f64::INFINITY,
+        };
+        self.store
+            .get(&job.key())
+            .filter(|r| r.complete)
+            .map(|r| r.simulated)
+    }
+
+    /// The noise model of each target: measurement sigma, packing sigma pooled over the
+    /// friction sets run on several packings, the best fit's residuals.
+    fn noise_models(&self, best: &Evaluation) -> Option<Vec<posterior::NoiseModel>> {
+        let cfg = &self.prepared.config;
+        let mut repeated: Vec<[f64; 3]> = Vec::new();
+        for e in self
+            .evaluations
+            .iter()
+            .filter(|e| e.stage == Stage::Repeat && !e.failed)
+        {
+            if !repeated.contains(&e.friction) {
+                repeated.push(e.friction);
+            }
+        }
+        let mut models = Vec::new();
+        for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
+            let mut pooled = 0.0;
+            let mut count = 0;
+            for &f in &repeated {
+                let curves: Vec<Vec<f64>> = (0..cfg.packing_seeds.len())
+                    .filter_map(|k| self.stored_curve(f, k, t))
+                    .collect();
+                if curves.len() < 2 {
+                    continue;
+                }
+                let m = curves.len() as f64;
+                let points = curve.times.len();
+                let variance: f64 = (0..points)
+                    .map(|i| {
+                        let mean = curves.iter().map(|c| c[i]).sum::<f64>() / m;
+                        curves.iter().map(|c| (c[i] - mean).powi(2)).sum::<f64>() / (m - 1.0)
+                    })
+                    .sum::<f64>()
+                    / points as f64;
+                pooled += variance;
+                count += 1;
+            }
+            let packing_sigma = if count > 0 {
+                (pooled / count as f64).sqrt()
+            } else {
+                0.0
+            };
+            let residuals: Vec<f64> = self
+                .stored_curve(best.friction, 0, t)?
+                .iter()
+                .zip(&curve.ratios)
+                .map(|(s, m)| s - m)
+                .collect();
+            models.push(posterior::NoiseModel::new(
+                target.angle,
+                cfg.posterior.area_sigma,
+                (packing_sigma, count),
+                &residuals,
+            ));
+        }
+        Some(models)
+    }
+
+    /// The posterior on a surrogate of the misfit fitted to every finished evaluation (the
+    /// repeats on other packings too: their scatter is part of the noise the surrogate
+    /// fits). `None` with fewer than d + 2 finished evaluations.
+    fn posterior(
+        &self,
+        best: &Evaluation,
+    ) -> Option<(posterior::Posterior, posterior::WeightedSample)> {
+        let cfg = &self.prepared.config;
+        let bounds = cfg.bounds.as_array();
+        let free = posterior::free_axes(bounds);
+        let models = self.noise_models(best)?;
+        let trials: Vec<Trial> = self
+            .evaluations
+            .iter()
+            .filter(|e| !e.stopped_early)
+            .map(|e| Trial {
+                friction: e.friction,
+                // 1 + M: the surrogate models ln(1 + M) (see `posterior`)
+                objective: 1.0
+                    + models
+                        .iter()
+                        .zip(&e.per_target)
+                        .map(|(m, &ms)| m.misfit(ms))
+                        .sum::<f64>(),
+                stopped_early: false,
+                failed: e.failed,
+            })
+            .collect();
+        if free.is_empty() || trials.iter().filter(|t| !t.failed).count() < free.len() + 2 {
+            return None;
+        }
+        let (xs, ys) = strategy::bayes::surrogate_data(&trials, bounds);
+        let gp = gp::Gp::fit(xs, &ys);
+        let settings = &cfg.posterior;
+        let (mut p, sample) =
+            posterior::on_surrogate(&gp, bounds, settings.samples, settings.level);
+        let mut note = format!(
+            "uniform prior on the bounds; likelihood of the A/A0 residuals with the noise per target in `noise`, evaluated on a Gaussian-process surrogate of the misfit fitted to {} finished evaluations (its uncertainty integrated)",
+            gp.len()
+        );
+        if models.iter().any(|m| m.packing_repeats == 0) {
+            note += "; no friction set was run on a second packing, so the packing noise is unknown: add packing seeds";
+        }
+        if models.iter().any(|m| m.best_rms > m.predicted_sigma) {
+            note += "; the best fit misses by more than the noise explains, so sigma was scaled up to its RMS (a model error or an underestimated noise)";
+        }
+        if p.effective_samples < 100.0 {
+            note += &format!(
+                "; only {:.0} effective samples: raise posterior.samples",
+                p.effective_samples
+            );
+        }
+        p.noise = models;
+        p.note = note;
+        Some((p, sample))
+    }
+
+    fn report(
+        &self,
+        noise: NoiseFloor,
+        search_log: Option<SearchLog>,
+        wall_seconds: f64,
+    ) -> Result<Report> {
         let cfg = &self.prepared.config;
         let best = self
             .best()
@@ -669,6 +862,7 @@ impl Calibration<'_> {
                     .saturating_sub(e.steps)
             })
             .sum();
+        let posterior = self.posterior(&best);
         let targets = cfg
             .targets
             .iter()
@@ -710,31 +904,46 @@ impl Calibration<'_> {
             evaluations: self.evaluations.clone(),
             history,
             wall_seconds,
+            run_equivalents: self.run_equivalents(),
+            posterior: posterior.as_ref().map(|p| p.0.clone()),
+            search_log,
         };
         io::write_json(&self.out.join("report.json"), &report)?;
         self.plots(&report)?;
+        if let (Some((p, sample)), Some(_)) = (&posterior, &report.posterior) {
+            crate::plot::plot_corner(
+                &self.out.join("posterior.svg"),
+                &sample.resample(1500),
+                bounds,
+                p,
+                best.friction,
+            )?;
+        }
         Ok(report)
+    }
+
+    /// Evaluations in units of complete ones (see [`Report::run_equivalents`]).
+    fn run_equivalents(&self) -> f64 {
+        let full: u64 = self.steps_per_target.iter().sum();
+        self.evaluations
+            .iter()
+            .map(|e| {
+                if e.stopped_early && full > 0 {
+                    (e.steps as f64 / full as f64).min(1.0)
+                } else {
+                    1.0
+                }
+            })
+            .sum()
     }
 
     /// best.svg per target (best against measured, band over the seeds) and objective.svg.
     fn plots(&self, report: &Report) -> Result<()> {
         let cfg = &self.prepared.config;
         for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
-            let mut curves: Vec<Vec<f64>> = Vec::new();
-            for k in 0..cfg.packing_seeds.len() {
-                let (packing, key) = &self.packings[k][t];
-                let job = Job {
-                    scene: scene_for(cfg, target.angle, report.best.friction),
-                    packing: packing.clone(),
-                    packing_key: key.clone(),
-                    times: curve.times.clone(),
-                    measured: curve.ratios.clone(),
-                    stop_above: f64::INFINITY,
-                };
-                if let Some(r) = self.store.get(&job.key()).filter(|r| r.complete) {
-                    curves.push(r.simulated);
-                }
-            }
+            let curves: Vec<Vec<f64>> = (0..cfg.packing_seeds.len())
+                .filter_map(|k| self.stored_curve(report.best.friction, k, t))
+                .collect();
             let Some(first) = curves.first() else {
                 continue;
             };
@@ -815,9 +1024,37 @@ pub fn summary_text(r: &Report) -> String {
             r.identifiability.poorly_determined.join(", ")
         );
     }
+    if let Some(p) = &r.posterior {
+        s += &format!(
+            "posterior ({:.0} % credible intervals; uniform prior on the bounds):\n",
+            100.0 * p.level
+        );
+        for k in 0..3 {
+            let [lo, hi] = p.intervals[k];
+            s += &format!(
+                "  {}: {:.4} .. {:.4} ({:.0} % of the search range), mean {:.4}, MAP {:.4}\n",
+                names[k],
+                lo,
+                hi,
+                100.0 * p.relative_widths[k],
+                p.mean[k],
+                p.map[k]
+            );
+        }
+        if !p.poorly_determined.is_empty() {
+            s += &format!(
+                "  poorly determined (interval over a third of the range): {}\n",
+                p.poorly_determined.join(", ")
+            );
+        }
+    }
+    if let Some(log) = &r.search_log {
+        s += &format!("search ended: {}\n", log.stopped_by);
+    }
     s += &format!(
-        "{} evaluations ({} reused, {} stopped early saving about {} steps) in {:.1} s\n",
+        "{} evaluations, {:.1} run-equivalents ({} reused, {} stopped early saving about {} steps) in {:.1} s\n",
         r.evaluations.len(),
+        r.run_equivalents,
         r.reused,
         r.stopped_early,
         r.steps_saved_by_early_stopping,

@@ -149,6 +149,11 @@ pub trait Runner: Sync {
     /// Runs every job (in any order, in parallel if it can) and returns their results in the
     /// jobs' order, telling `observer` as each starts and finishes.
     fn run_batch(&self, jobs: &[Job], observer: &dyn RunObserver) -> Vec<RunResult>;
+
+    /// How many runs it executes at once (the batch width a search should use to fill it).
+    fn slots(&self) -> usize {
+        1
+    }
 }
 
 /// A local parallel pool: one DEM run per worker thread.
@@ -168,6 +173,10 @@ impl LocalPool {
 }
 
 impl Runner for LocalPool {
+    fn slots(&self) -> usize {
+        self.workers
+    }
+
     fn run_batch(&self, jobs: &[Job], observer: &dyn RunObserver) -> Vec<RunResult> {
         use std::sync::atomic::{AtomicUsize, Ordering};
         // runs are the unit of parallelism: one thread per run at a time, each taking the

@@ -1,30 +1,12 @@
-//! The search strategies: grid screening and bounded Nelder-Mead refinement (argmin).
+//! Nelder-Mead refinement (argmin's solver), bounds enforced by a logistic transformation:
+//! stage 2 of grid-nm, started from the best distinct grid points.
 
+use super::{Evaluator, Strategy};
+use crate::calibrate::Stage;
+use crate::error::{Error, Result};
 use argmin::core::{CostFunction, Error as ArgminError, Executor, State};
 use argmin::solver::neldermead::NelderMead;
-
-/// Grid points: `levels[k]` evenly spaced values over `bounds[k]` (the middle when 1).
-pub fn grid(bounds: [[f64; 2]; 3], levels: [usize; 3]) -> Vec<[f64; 3]> {
-    let axis = |k: usize| -> Vec<f64> {
-        let [lo, hi] = bounds[k];
-        match levels[k] {
-            0 | 1 => vec![0.5 * (lo + hi)],
-            n => (0..n)
-                .map(|i| lo + (hi - lo) * i as f64 / (n - 1) as f64)
-                .collect(),
-        }
-    };
-    let (a, b, c) = (axis(0), axis(1), axis(2));
-    let mut out = Vec::with_capacity(a.len() * b.len() * c.len());
-    for &x in &a {
-        for &y in &b {
-            for &z in &c {
-                out.push([x, y, z]);
-            }
-        }
-    }
-    out
-}
+use std::cell::RefCell;
 
 /// Maps an unconstrained value onto [lo, hi] with a logistic function (bounds by
 /// transformation: Nelder-Mead itself has none).
@@ -63,7 +45,7 @@ impl CostFunction for Problem<'_> {
     type Param = Vec<f64>;
     type Output = f64;
 
-    fn cost(&self, u: &Vec<f64>) -> Result<f64, ArgminError> {
+    fn cost(&self, u: &Vec<f64>) -> std::result::Result<f64, ArgminError> {
         let f = point(u, self.bounds);
         let mut first = self.first.borrow_mut();
         if let Some(&(known, cost)) = first.front() {
@@ -127,17 +109,65 @@ pub fn nelder_mead(
     }
 }
 
+/// Stage 2 of grid-nm: Nelder-Mead from each of the `starts` best complete trials.
+#[derive(Debug, Clone)]
+pub struct NelderMeadRefinement {
+    /// How many of the best trials start a run.
+    pub starts: usize,
+    /// Iteration cap per start.
+    pub iterations: u64,
+    /// Stop when the standard deviation of the simplex's costs falls below this.
+    pub tolerance: f64,
+}
+
+impl Strategy for NelderMeadRefinement {
+    fn run(&mut self, ev: &mut dyn Evaluator) -> Result<()> {
+        let mut starts: Vec<(usize, super::Trial)> = ev
+            .trials()
+            .into_iter()
+            .enumerate()
+            .filter(|(_, t)| t.complete())
+            .collect();
+        starts.sort_by(|a, b| a.1.objective.total_cmp(&b.1.objective).then(a.0.cmp(&b.0)));
+        let bounds = ev.bounds();
+        for (_, start) in starts.into_iter().take(self.starts) {
+            if ev.budget_left() < 4 {
+                break; // the initial simplex needs 4 evaluations
+            }
+            let cell = RefCell::new((&mut *ev, None::<Error>));
+            let cost = |f: [f64; 3]| -> Option<f64> {
+                let mut guard = cell.borrow_mut();
+                let (ev, err) = &mut *guard;
+                if ev.budget_left() == 0 || err.is_some() {
+                    return None;
+                }
+                // repeated points are answered by the store without simulating
+                match ev.evaluate(&[f], Stage::NelderMead, f64::INFINITY) {
+                    Ok(t) => t.first().map(|t| t.objective),
+                    Err(e) => {
+                        *err = Some(e);
+                        None
+                    }
+                }
+            };
+            nelder_mead(
+                start.friction,
+                bounds,
+                self.iterations,
+                self.tolerance,
+                &cost,
+            );
+            if let (_, Some(e)) = cell.into_inner() {
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn grid_covers_bounds() {
-        let g = grid([[0.1, 0.5], [0.2, 0.2], [0.0, 0.3]], [3, 1, 2]);
-        assert_eq!(g.len(), 6);
-        assert_eq!(g[0], [0.1, 0.2, 0.0]);
-        assert_eq!(g[5], [0.5, 0.2, 0.3]);
-    }
 
     #[test]
     fn transformation_round_trips_inside_and_stays_in_bounds() {
