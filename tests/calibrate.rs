@@ -67,6 +67,7 @@ fn config(search: Search, bounds: Bounds) -> CalibrationConfig {
         search,
         packing_seeds: vec![1],
         packing_dir: Some(dir.join("packings")),
+        ..Default::default()
     }
 }
 
