@@ -363,19 +363,46 @@ pub fn plot_trajectories(
     })
 }
 
-/// Calibration objective against evaluation index (1-based); log scale when all are positive.
-pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
-    let points: Vec<(f64, f64)> = values
+/// One evaluation as the objective plot shows it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObjectivePoint {
+    /// Objective (a lower bound when stopped early).
+    pub value: f64,
+    /// A search candidate (false: a repeat of the best on another packing).
+    pub candidate: bool,
+    /// Best complete candidate objective so far (the report's `history`).
+    pub best_so_far: f64,
+}
+
+/// Calibration objective against evaluation index (1-based), log scale (labelled by decade)
+/// when all are positive: candidates as blue points, repeats on other packings as orange
+/// diamonds, and the best-so-far line over candidates only (as the report's history).
+pub fn plot_objective(path: &Path, evaluations: &[ObjectivePoint]) -> Result<()> {
+    let point = |i: usize, v: f64| (i as f64 + 1.0, v);
+    let candidates: Vec<(f64, f64)> = evaluations
         .iter()
         .enumerate()
-        .filter(|(_, v)| v.is_finite())
-        .map(|(i, &v)| (i as f64 + 1.0, v))
+        .filter(|(_, e)| e.candidate && e.value.is_finite())
+        .map(|(i, e)| point(i, e.value))
         .collect();
-    let n = values.len().max(1) as f64;
-    let log = !points.is_empty() && points.iter().all(|p| p.1 > 0.0);
+    let repeats: Vec<(f64, f64)> = evaluations
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| !e.candidate && e.value.is_finite())
+        .map(|(i, e)| point(i, e.value))
+        .collect();
+    let running: Vec<(f64, f64)> = evaluations
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| e.best_so_far.is_finite())
+        .map(|(i, e)| point(i, e.best_so_far))
+        .collect();
+    let all: Vec<f64> = candidates.iter().chain(&repeats).map(|p| p.1).collect();
+    let n = evaluations.len().max(1) as f64;
+    let log = !all.is_empty() && all.iter().all(|&v| v > 0.0);
     render(path, (800, 500), |root| {
         macro_rules! finish {
-            ($x:expr, $y:expr) => {{
+            ($x:expr, $y:expr, $fmt:expr) => {{
                 let mut chart = ChartBuilder::on(root)
                     .caption("Calibration objective", (FONT, 22))
                     .margin(15)
@@ -386,6 +413,7 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
                     .configure_mesh()
                     .x_desc("evaluation")
                     .x_label_formatter(&|v| format!("{v:.0}"))
+                    .y_label_formatter($fmt)
                     .y_desc(if log {
                         "objective (log scale) [-]"
                     } else {
@@ -396,25 +424,23 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
                     .draw()?;
                 let c = colour(0);
                 chart
-                    .draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))?
-                    .label("objective")
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                    });
-                chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, c.filled())))?;
-                // Running best, the usual convergence view.
-                let mut best = f64::INFINITY;
-                let running: Vec<(f64, f64)> = points
-                    .iter()
-                    .map(|&(i, v)| {
-                        best = best.min(v);
-                        (i, best)
-                    })
-                    .collect();
+                    .draw_series(candidates.iter().map(|&p| Circle::new(p, 3, c.filled())))?
+                    .label("candidate")
+                    .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
+                let r = colour(3);
+                if !repeats.is_empty() {
+                    chart
+                        .draw_series(repeats.iter().map(|&p| {
+                            EmptyElement::at(p)
+                                + Polygon::new(vec![(0, -6), (6, 0), (0, 6), (-6, 0)], r.filled())
+                        }))?
+                        .label("repeat of the best on another packing")
+                        .legend(move |(x, y)| Circle::new((x + 10, y), 4, r.filled()));
+                }
                 let b = colour(1);
                 chart
-                    .draw_series(LineSeries::new(running, b.stroke_width(2)))?
-                    .label("best so far")
+                    .draw_series(LineSeries::new(running.clone(), b.stroke_width(2)))?
+                    .label("best candidate so far")
                     .legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 20, y)], b.stroke_width(2))
                     });
@@ -429,17 +455,15 @@ pub fn plot_objective(path: &Path, values: &[f64]) -> Result<()> {
         }
         let xr = 0.5..n + 0.5;
         if log {
-            let lo = points.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
-            let hi = points.iter().map(|p| p.1).fold(0.0, f64::max);
-            let (lo, hi) = if hi > lo * 1.0001 {
-                (lo / 1.2, hi * 1.2)
-            } else {
-                (lo / 2.0, hi * 2.0)
-            };
-            finish!(xr, (lo..hi).log_scale());
+            // whole decades, so that the labels fall on them
+            let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = all.iter().copied().fold(0.0, f64::max);
+            let lo = 10f64.powf(lo.log10().floor());
+            let hi = 10f64.powf(hi.log10().ceil()).max(lo * 10.0);
+            finish!(xr, (lo..hi).log_scale(), &|v: &f64| format!("{v:.0e}"));
         } else {
-            let (lo, hi) = span(points.iter().map(|p| p.1), (0.0, 1.0));
-            finish!(xr, lo..hi);
+            let (lo, hi) = span(all.iter().copied(), (0.0, 1.0));
+            finish!(xr, lo..hi, &|v: &f64| format!("{v:.3}"));
         }
         Ok(())
     })
@@ -490,6 +514,7 @@ pub fn plot_corner(
                         .configure_mesh()
                         .x_desc(NAMES[a])
                         .y_desc("samples")
+                        .y_label_formatter(&|v| format!("{v:.0}"))
                         .x_labels(5)
                         .y_labels(3)
                         .label_style((FONT, 12))
@@ -569,6 +594,27 @@ mod tests {
         for l in labels {
             assert!(svg.contains(l), "{}: no `{l}`", path.display());
         }
+    }
+
+    /// Candidates with a running best, the last one a repeat.
+    fn objective_points(values: &[f64]) -> Vec<ObjectivePoint> {
+        let mut best = f64::INFINITY;
+        let n = values.len();
+        values
+            .iter()
+            .enumerate()
+            .map(|(i, &value)| {
+                let candidate = i + 1 < n || n == 1;
+                if candidate && value.is_finite() {
+                    best = best.min(value);
+                }
+                ObjectivePoint {
+                    value,
+                    candidate,
+                    best_so_far: best,
+                }
+            })
+            .collect()
     }
 
     fn profile_rows() -> Vec<ProfileRow> {
@@ -676,7 +722,7 @@ mod tests {
             .map(|k| 0.5 * (-0.1 * k as f64).exp() * (1.3 + (k as f64).sin()))
             .collect();
         let p_obj = dir.join("objective.svg");
-        plot_objective(&p_obj, &values).unwrap();
+        plot_objective(&p_obj, &objective_points(&values)).unwrap();
         vec![p_area, p_prof, p_traj, p_obj]
     }
 
@@ -699,7 +745,15 @@ mod tests {
             ],
         );
         check(&paths[2], &["downstream x [m]", "height y [m]", "tracer 0"]);
-        check(&paths[3], &["evaluation", "objective (log scale)"]);
+        check(
+            &paths[3],
+            &[
+                "evaluation",
+                "objective (log scale)",
+                "repeat of the best",
+                "best candidate so far",
+            ],
+        );
         if let Ok(out) = std::env::var("FLUMECAL_PLOT_EXAMPLES") {
             for p in &paths {
                 std::fs::copy(p, Path::new(&out).join(p.file_name().unwrap())).unwrap();
@@ -716,8 +770,8 @@ mod tests {
         plot_profiles(&p, &[], None, "empty").unwrap();
         plot_trajectories(&p, &[], None, "empty").unwrap();
         plot_objective(&p, &[]).unwrap();
-        plot_objective(&p, &[1.0, -1.0, f64::NAN]).unwrap();
-        plot_objective(&p, &[2.0]).unwrap();
+        plot_objective(&p, &objective_points(&[1.0, -1.0, f64::NAN])).unwrap();
+        plot_objective(&p, &objective_points(&[2.0])).unwrap();
         check(&p, &["objective"]);
     }
 }

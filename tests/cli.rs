@@ -144,6 +144,50 @@ fn bad_inputs_exit_2_naming_file_line_and_field() {
         "x",
     ]);
     assert_fails(&o, 2, &["--threads"]);
+    // the strategy and the posterior's settings are checked like every other key
+    let curve = dir.path().join("a.csv");
+    std::fs::write(&curve, "t,area_ratio\n0,1\n0.1,0.9\n0.2,0.8\n").unwrap();
+    let cfg = dir.path().join("calib.toml");
+    for (body, needles) in [
+        (
+            "[search]\nstrategy = \"bayse\"\n",
+            ["calib.toml:5", "search.strategy", "bayes"],
+        ),
+        (
+            "[posterior]\nlevel = 1.5\n",
+            ["calib.toml:5", "posterior.level", "between 0 and 1"],
+        ),
+        (
+            "[posterior]\narea_sigma = -0.1\n",
+            ["calib.toml:5", "posterior.area_sigma", "standard deviation"],
+        ),
+    ] {
+        std::fs::write(
+            &cfg,
+            format!("[[targets]]\nangle = 19.0\ndata = \"a.csv\"\n{body}"),
+        )
+        .unwrap();
+        let o = run(&[
+            "calibrate",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_fails(&o, 2, &needles);
+    }
+    let o = run(&[
+        "calibrate",
+        "--angle",
+        "19",
+        "--data",
+        curve.to_str().unwrap(),
+        "--strategy",
+        "nope",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_fails(&o, 2, &["--strategy", "grid-nm, bayes"]);
 }
 
 #[test]

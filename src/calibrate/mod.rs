@@ -981,8 +981,17 @@ impl Calibration<'_> {
                 ),
             )?;
         }
-        let values: Vec<f64> = report.evaluations.iter().map(|e| e.objective).collect();
-        crate::plot::plot_objective(&self.out.join("objective.svg"), &values)
+        let points: Vec<crate::plot::ObjectivePoint> = report
+            .evaluations
+            .iter()
+            .zip(&report.history)
+            .map(|(e, &best_so_far)| crate::plot::ObjectivePoint {
+                value: e.objective,
+                candidate: e.stage != Stage::Repeat,
+                best_so_far,
+            })
+            .collect();
+        crate::plot::plot_objective(&self.out.join("objective.svg"), &points)
     }
 }
 
