@@ -253,12 +253,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 stop_early: !no_early_stop,
                 ..Default::default()
             };
+            let f = scene.pairs.friction();
+            let source = match (&report, &friction) {
+                (Some(r), _) => format!("the best of {}", r.display()),
+                (None, Some(_)) => "--friction".to_string(),
+                (None, None) => {
+                    "the scene's defaults: give --friction or --report to choose".to_string()
+                }
+            };
+            eprintln!(
+                "friction: f_ss = {}, f_sb = {}, f_sw = {} ({source})",
+                f[0], f[1], f[2]
+            );
             if let Some(w) = commands::packing_angle_warning(&packing, &scene) {
                 eprintln!("warning: {w}");
             }
             let s = commands::simulate(&scene, &packing, &options, &out, data.as_deref(), quiet)?;
             println!(
-                "{}: t = {:.3} s, {} steps, {:.1} s wall, {:.3e} particle-steps/s, A/A0 = {:.4}, stop: {:?}",
+                "{}: t = {:.3} s, {} steps, {:.1} s wall, {:.3e} particle-steps/s, A/A0 = {:.4}, stopped: {}",
                 out.display(),
                 s.simulated_time,
                 s.steps,

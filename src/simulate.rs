@@ -254,6 +254,18 @@ pub enum StopReason {
     Interrupted,
 }
 
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            StopReason::Until => "reached --until",
+            StopReason::ReservoirEmpty => "the reservoir is empty",
+            StopReason::AtRest => "nothing moves any more",
+            StopReason::Failed => "numerical failure",
+            StopReason::Interrupted => "interrupted (rerun to resume)",
+        })
+    }
+}
+
 /// `summary.json` of a forward run.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
