@@ -427,6 +427,12 @@ pub struct CalibrateOverrides {
     pub strategy: Option<crate::calibrate::strategy::StrategyKind>,
     /// `--max-evaluations`.
     pub max_evaluations: Option<usize>,
+    /// `--runner`.
+    pub runner: Option<crate::calibrate::slurm::RunnerKind>,
+    /// `--slurm-partition`.
+    pub slurm_partition: Option<String>,
+    /// `--slurm-args`.
+    pub slurm_args: Option<String>,
 }
 
 /// `flumecal calibrate`: assembles and validates the configuration, then calibrates.
@@ -443,6 +449,9 @@ pub fn calibrate(
         packing_dir,
         strategy,
         max_evaluations,
+        runner,
+        slurm_partition,
+        slurm_args,
     } = overrides;
     use crate::calibrate::config::{CalibrationConfig, Target};
     let mut cfg = match config {
@@ -483,6 +492,31 @@ pub fn calibrate(
     }
     // the command line's values are checked as the config's are
     cfg.validate()?;
-    let runner = crate::calibrate::runner::LocalPool::new(cfg.search.workers)?;
-    crate::calibrate::calibrate(cfg, out, &runner, quiet)
+    use crate::calibrate::slurm::{RunnerKind, SlurmRunner};
+    if let Some(kind) = runner {
+        cfg.runner.kind = kind;
+    }
+    if slurm_partition.is_some() {
+        cfg.runner.partition = slurm_partition;
+    }
+    if let Some(a) = slurm_args {
+        cfg.runner.args = a;
+    }
+    match cfg.runner.kind {
+        RunnerKind::Local => {
+            let runner = crate::calibrate::runner::LocalPool::new(cfg.search.workers)?;
+            crate::calibrate::calibrate(cfg, out, &runner, quiet)
+        }
+        RunnerKind::Slurm => {
+            // the tasks run this very binary: it must be where the nodes see it
+            let binary = std::env::current_exe().map_err(|e| Error::io(Path::new("flumecal"), e))?;
+            let runner = SlurmRunner::new(out, &binary, cfg.runner.clone())?;
+            crate::calibrate::calibrate(cfg, out, &runner, quiet)
+        }
+    }
+}
+
+/// `flumecal evaluate --job FILE`: one evaluation of a cluster task.
+pub fn evaluate(job: &Path) -> Result<crate::calibrate::runner::RunResult> {
+    crate::calibrate::slurm::evaluate_job_file(job)
 }

@@ -139,9 +139,25 @@ enum Command {
         /// Evaluation budget (search and repeats), overriding the config.
         #[arg(long)]
         max_evaluations: Option<usize>,
+        /// Where the runs execute: local (this machine's cores) or slurm (one job array per
+        /// batch; the output folder and this binary must be on a filesystem the nodes share).
+        #[arg(long, value_enum)]
+        runner: Option<flumecal::calibrate::slurm::RunnerKind>,
+        /// Slurm partition of the tasks.
+        #[arg(long)]
+        slurm_partition: Option<String>,
+        /// Further sbatch arguments, e.g. "--time=00:30:00 --mem=1G".
+        #[arg(long, allow_hyphen_values = true)]
+        slurm_args: Option<String>,
         /// No progress bars.
         #[arg(long)]
         quiet: bool,
+    },
+    /// Run one evaluation of a cluster task (written by `calibrate --runner slurm`).
+    Evaluate {
+        /// Job file `<out>/jobs/<key>.json`.
+        #[arg(long)]
+        job: PathBuf,
     },
     /// Bulk velocity depth profiles from a run's frames.
     Profiles {
@@ -289,6 +305,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             packing_dir,
             strategy,
             max_evaluations,
+            runner,
+            slurm_partition,
+            slurm_args,
             quiet,
         } => {
             let overrides = commands::CalibrateOverrides {
@@ -296,11 +315,31 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 packing_dir,
                 strategy,
                 max_evaluations,
+                runner,
+                slurm_partition,
+                slurm_args,
             };
             let report =
                 commands::calibrate(&angle, &data, config.as_deref(), &out, overrides, quiet)?;
             print!("{}", flumecal::calibrate::summary_text(&report));
             println!("report: {}", out.join("report.json").display());
+        }
+        Command::Evaluate { job } => {
+            let r = commands::evaluate(&job)?;
+            println!(
+                "{}: {} in {:.1} s ({} steps){}",
+                r.key,
+                if r.complete {
+                    "complete"
+                } else if r.stopped_early {
+                    "stopped early"
+                } else {
+                    "failed"
+                },
+                r.wall_seconds,
+                r.steps,
+                r.failed.map(|m| format!(": {m}")).unwrap_or_default()
+            );
         }
         Command::Profiles {
             run,

@@ -169,6 +169,8 @@ pub struct CalibrationConfig {
     pub packing_dir: Option<PathBuf>,
     /// The posterior's settings.
     pub posterior: PosteriorSettings,
+    /// Where the runs execute (this machine, or a Slurm cluster).
+    pub runner: super::slurm::SlurmSettings,
 }
 
 impl Default for CalibrationConfig {
@@ -181,6 +183,7 @@ impl Default for CalibrationConfig {
             packing_seeds: vec![1, 2, 3],
             packing_dir: None,
             posterior: PosteriorSettings::default(),
+            runner: super::slurm::SlurmSettings::default(),
         }
     }
 }
@@ -314,6 +317,19 @@ impl CalibrationConfig {
         }
         if !(256..=1 << 20).contains(&p.samples) {
             return Err(Error::config("posterior.samples", "must be 256 to 1048576"));
+        }
+        let r = &self.runner;
+        if r.cpus_per_task == 0 {
+            return Err(Error::config("runner.cpus_per_task", "must be at least 1"));
+        }
+        if !(r.poll_seconds.is_finite() && r.poll_seconds >= 0.05 && r.poll_seconds <= 600.0) {
+            return Err(Error::config(
+                "runner.poll_seconds",
+                "must be 0.05 to 600 seconds",
+            ));
+        }
+        if r.max_retries > 100 {
+            return Err(Error::config("runner.max_retries", "must be 0 to 100"));
         }
         if !(s.nelder_mead_tolerance.is_finite() && s.nelder_mead_tolerance > 0.0) {
             return Err(Error::config(

@@ -23,6 +23,7 @@ pub mod design;
 pub mod gp;
 pub mod posterior;
 pub mod runner;
+pub mod slurm;
 pub mod strategy;
 
 use crate::error::{Error, Result};
@@ -269,6 +270,10 @@ impl RunObserver for BatchObserver<'_> {
             line.finish_and_clear();
             self.progress.multi.remove(&line);
         }
+    }
+
+    fn status(&self, message: &str) {
+        self.progress.bar.set_message(message.to_string());
     }
 }
 

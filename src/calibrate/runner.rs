@@ -142,6 +142,8 @@ pub trait RunObserver: Sync {
     fn started(&self, index: usize, job: &Job);
     /// Job `index` of the batch finished with `result`.
     fn finished(&self, index: usize, job: &Job, result: &RunResult);
+    /// A word on the batch as a whole (e.g. a cluster queue's state).
+    fn status(&self, _message: &str) {}
 }
 
 /// Executes batches of jobs.
