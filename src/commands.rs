@@ -509,7 +509,8 @@ pub fn calibrate(
         }
         RunnerKind::Slurm => {
             // the tasks run this very binary: it must be where the nodes see it
-            let binary = std::env::current_exe().map_err(|e| Error::io(Path::new("flumecal"), e))?;
+            let binary =
+                std::env::current_exe().map_err(|e| Error::io(Path::new("flumecal"), e))?;
             let runner = SlurmRunner::new(out, &binary, cfg.runner.clone())?;
             crate::calibrate::calibrate(cfg, out, &runner, quiet)
         }

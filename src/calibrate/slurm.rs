@@ -166,10 +166,7 @@ pub fn evaluate_job_file(path: &Path) -> Result<RunResult> {
     }
     let result = execute(&job);
     if result.transient {
-        return Err(Error::config(
-            "evaluate",
-            result.failed.unwrap_or_default(),
-        ));
+        return Err(Error::config("evaluate", result.failed.unwrap_or_default()));
     }
     Store::open(&file.out)?.put(&result)?;
     Ok(result)
@@ -237,7 +234,10 @@ impl SlurmRunner {
         let n = self.batches.fetch_add(1, Ordering::SeqCst);
         let jobs = self.out.join("jobs");
         let list = jobs.join(format!("array-{}-{n}.txt", std::process::id()));
-        let text: String = keys.iter().map(|k| format!("{}\n", jobs.join(format!("{k}.json")).display())).collect();
+        let text: String = keys
+            .iter()
+            .map(|k| format!("{}\n", jobs.join(format!("{k}.json")).display()))
+            .collect();
         io::write_atomic(&list, text.as_bytes())?;
         let script = format!(
             "#!/bin/sh\n# one flumecal evaluation per array task\nJOB=$(sed -n \"$((SLURM_ARRAY_TASK_ID + 1))p\" '{}')\nexport RAYON_NUM_THREADS=${{SLURM_CPUS_PER_TASK:-1}}\nexec '{}' evaluate --job \"$JOB\"\n",
@@ -260,7 +260,8 @@ impl SlurmRunner {
         if let Some(p) = &self.settings.partition {
             cmd.arg(format!("--partition={p}"));
         }
-        cmd.args(self.settings.args.split_whitespace()).arg(&script_path);
+        cmd.args(self.settings.args.split_whitespace())
+            .arg(&script_path);
         // a lost controller: a few tries before giving up
         let mut last = String::new();
         for attempt in 0..5 {
@@ -295,7 +296,8 @@ impl SlurmRunner {
         let mut tasks = HashMap::new();
         for line in String::from_utf8_lossy(&o.stdout).lines() {
             let mut parts = line.split('|');
-            let (Some(jid), Some(state), reason) = (parts.next(), parts.next(), parts.next()) else {
+            let (Some(jid), Some(state), reason) = (parts.next(), parts.next(), parts.next())
+            else {
                 continue;
             };
             let Some(index) = jid.rsplit('_').next().and_then(|t| t.parse::<usize>().ok()) else {
@@ -332,9 +334,12 @@ impl SlurmRunner {
                 })
             });
         let log = self.out.join(format!("jobs/logs/{id}_{index}.out"));
-        let tail = std::fs::read_to_string(&log)
-            .ok()
-            .and_then(|t| t.lines().rev().find(|l| !l.trim().is_empty()).map(str::to_string));
+        let tail = std::fs::read_to_string(&log).ok().and_then(|t| {
+            t.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .map(str::to_string)
+        });
         match (state, tail) {
             (Some(s), Some(t)) => format!("task {task} ended {s}: {t}"),
             (Some(s), None) => format!("task {task} ended {s}"),
@@ -405,7 +410,10 @@ impl Runner for SlurmRunner {
             });
         }
         let mut arrays: Vec<String> = Vec::new();
-        let submit = |indices: &[usize], tracked: &mut Vec<Tracked>, arrays: &mut Vec<String>| -> Result<()> {
+        let submit = |indices: &[usize],
+                      tracked: &mut Vec<Tracked>,
+                      arrays: &mut Vec<String>|
+         -> Result<()> {
             let keys: Vec<String> = indices.iter().map(|&i| tracked[i].key.clone()).collect();
             let id = self.submit(&keys)?;
             for (task, &i) in indices.iter().enumerate() {
@@ -449,7 +457,9 @@ impl Runner for SlurmRunner {
                     }
                 }
             }
-            let open: Vec<usize> = (0..jobs.len()).filter(|&i| tracked[i].result.is_none()).collect();
+            let open: Vec<usize> = (0..jobs.len())
+                .filter(|&i| tracked[i].result.is_none())
+                .collect();
             if open.is_empty() {
                 break;
             }
@@ -488,7 +498,8 @@ impl Runner for SlurmRunner {
                         }
                         missing_since.remove(&i);
                         // a last look for the result, then a verdict
-                        if let Some(r) = store.get(&tracked[i].key).and_then(|r| r.answer(&jobs[i])) {
+                        if let Some(r) = store.get(&tracked[i].key).and_then(|r| r.answer(&jobs[i]))
+                        {
                             observer.finished(i, &jobs[i], &r);
                             tracked[i].result = Some(r);
                             continue;
@@ -538,7 +549,8 @@ impl Runner for SlurmRunner {
                 last_status = Instant::now();
                 let unreachable = queues.values().any(Option::is_none);
                 observer.status(&if unreachable {
-                    "slurm controller not answering; waiting (results are files, nothing is lost)".to_string()
+                    "slurm controller not answering; waiting (results are files, nothing is lost)"
+                        .to_string()
                 } else {
                     format!("slurm: {running} running, {pending} pending")
                 });
