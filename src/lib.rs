@@ -10,7 +10,9 @@
 //! - [`contact`]: linear spring-dashpot constants from material data (Hertz time, restitution,
 //!   Mindlin), per pair kind;
 //! - [`engine`]: the soft-sphere DEM engine (neighbour lists, contact forces, integration);
-//! - [`io`]: atomic writes, strict CSV tables, locks, the Ctrl-C flag.
+//! - [`io`]: atomic writes, strict CSV tables, locks, the Ctrl-C flag;
+//! - [`calibrate`]: the calibration (strategies, surrogate, posterior, local and Slurm runners);
+//! - [`serve`]: the HTTP service and its dashboard.
 #![warn(missing_docs)]
 // Loops over the three friction coefficients or the three axes read best with an index.
 #![allow(clippy::needless_range_loop)]
@@ -27,6 +29,7 @@ pub mod packing;
 pub mod plot;
 pub mod progress;
 pub mod rng;
+pub mod serve;
 pub mod simulate;
 pub mod vtk;
 

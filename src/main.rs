@@ -153,6 +153,21 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Serve calibrations over HTTP: an API and a browser dashboard.
+    Serve {
+        /// Address to listen on; anything but loopback needs --token.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        addr: std::net::SocketAddr,
+        /// State folder: one subfolder per calibration.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Secret the API requires as `Authorization: Bearer <token>`.
+        #[arg(long)]
+        token: Option<String>,
+        /// Calibrations run at once; the rest wait in the queue.
+        #[arg(long, default_value_t = 1)]
+        max_running: usize,
+    },
     /// Run one evaluation of a cluster task (written by `calibrate --runner slurm`).
     Evaluate {
         /// Job file `<out>/jobs/<key>.json`.
@@ -324,6 +339,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{}", flumecal::calibrate::summary_text(&report));
             println!("report: {}", out.join("report.json").display());
         }
+        Command::Serve {
+            addr,
+            dir,
+            token,
+            max_running,
+        } => flumecal::serve::serve(flumecal::serve::ServeOptions {
+            addr,
+            dir,
+            token,
+            max_running,
+        })?,
         Command::Evaluate { job } => {
             let r = commands::evaluate(&job)?;
             println!(

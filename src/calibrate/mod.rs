@@ -291,6 +291,25 @@ pub struct Calibration<'a> {
     evaluations: Vec<Evaluation>,
     progress: Progress,
     steps_per_target: Vec<u64>,
+    listener: &'a dyn Listener,
+}
+
+/// Told of each evaluation as it is recorded, and asked whether to go on (the service's
+/// event stream and its cancel button).
+pub trait Listener: Sync {
+    /// Evaluation `e` was recorded; `best` is the best complete candidate so far.
+    fn evaluation(&self, e: &Evaluation, best: Option<&Evaluation>);
+    /// True to stop the calibration after the runs in flight (as an interrupt does).
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+/// A listener that hears nothing and never cancels.
+pub struct Silent;
+
+impl Listener for Silent {
+    fn evaluation(&self, _e: &Evaluation, _best: Option<&Evaluation>) {}
 }
 
 /// Runs a whole calibration into `out` and writes `report.json` and the plots.
@@ -299,6 +318,17 @@ pub fn calibrate(
     out: &Path,
     runner: &dyn Runner,
     quiet: bool,
+) -> Result<Report> {
+    calibrate_with(config, out, runner, quiet, &Silent)
+}
+
+/// [`calibrate`], telling `listener` of every evaluation.
+pub fn calibrate_with(
+    config: CalibrationConfig,
+    out: &Path,
+    runner: &dyn Runner,
+    quiet: bool,
+    listener: &dyn Listener,
 ) -> Result<Report> {
     let prepared = config.prepare()?;
     let _lock = io::DirLock::acquire(out)?;
@@ -326,6 +356,7 @@ pub fn calibrate(
         packings,
         evaluations: Vec::new(),
         progress,
+        listener,
     };
     let search_log = c.search()?;
     let noise = c.repeat_best()?;
@@ -473,6 +504,9 @@ impl Calibration<'_> {
         stop_above: f64,
         stage: Stage,
     ) -> Result<Vec<Evaluation>> {
+        if self.listener.cancelled() {
+            return Err(Error::Interrupted);
+        }
         // a point Nelder-Mead revisits is answered by its earlier record, not counted again
         if let [f] = frictions {
             let seed = self.prepared.config.packing_seeds[seed_index];
@@ -583,7 +617,11 @@ impl Calibration<'_> {
             e.objective = e.per_target.iter().sum();
             self.progress.bar.inc(1);
             self.evaluations.push(e.clone());
+            self.listener.evaluation(&e, self.best());
             out.push(e);
+        }
+        if self.listener.cancelled() {
+            return Err(Error::Interrupted);
         }
         if let Some(b) = self.best() {
             self.progress.bar.set_message(format!(
