@@ -183,10 +183,12 @@ pub fn simulate(
     out: &Path,
     data: Option<&Path>,
     quiet: bool,
+    force: bool,
 ) -> Result<Summary> {
     let measured = data.map(curve::read_area_curve).transpose()?;
     let packing = packing::read(packing_path, scene)?;
     packing.check_count(packing_path, scene)?;
+    simulate::check_run_folder(out, scene, packing_path, options, force)?;
     let result = simulate::run_forward(scene, &packing, packing_path, options, out, quiet);
     // the plot is drawn from what was written, also after a failure
     let area = read_area_samples(&out.join("area.csv"))?;
@@ -294,11 +296,11 @@ pub fn trajectories(
     let reached = summary.map_or(last_frame, |s| s.simulated_time);
     let why = match stop {
         Some(stop @ (StopReason::ReservoirEmpty | StopReason::AtRest)) => format!(
-            "the run stopped early ({stop:?}); rerun simulate with --no-early-stop --until \
+            "the run stopped early ({stop}); rerun simulate with --no-early-stop --until \
              {until}"
         ),
         _ if reached + settings.frame_tolerance < until => {
-            format!("the run ended at {reached} s; rerun simulate with --until {until}")
+            format!("the run ended at {reached:.4} s; rerun simulate with --until {until}")
         }
         _ => "the run's --frame-interval puts no later frame before its end".to_string(),
     };
@@ -433,6 +435,8 @@ pub struct CalibrateOverrides {
     pub slurm_partition: Option<String>,
     /// `--slurm-args`.
     pub slurm_args: Option<String>,
+    /// `--force`: calibrate into a folder that holds a calibration of other settings.
+    pub force: bool,
 }
 
 /// `flumecal calibrate`: assembles and validates the configuration, then calibrates.
@@ -452,6 +456,7 @@ pub fn calibrate(
         runner,
         slurm_partition,
         slurm_args,
+        force,
     } = overrides;
     use crate::calibrate::config::{CalibrationConfig, Target};
     let mut cfg = match config {
@@ -493,6 +498,7 @@ pub fn calibrate(
     // the command line's values are checked as the config's are
     cfg.validate()?;
     use crate::calibrate::slurm::{RunnerKind, SlurmRunner};
+    use crate::calibrate::Silent;
     if let Some(kind) = runner {
         cfg.runner.kind = kind;
     }
@@ -505,14 +511,14 @@ pub fn calibrate(
     match cfg.runner.kind {
         RunnerKind::Local => {
             let runner = crate::calibrate::runner::LocalPool::new(cfg.search.workers)?;
-            crate::calibrate::calibrate(cfg, out, &runner, quiet)
+            crate::calibrate::calibrate_with(cfg, out, &runner, quiet, &Silent, force)
         }
         RunnerKind::Slurm => {
             // the tasks run this very binary: it must be where the nodes see it
             let binary =
                 std::env::current_exe().map_err(|e| Error::io(Path::new("flumecal"), e))?;
             let runner = SlurmRunner::new(out, &binary, cfg.runner.clone())?;
-            crate::calibrate::calibrate(cfg, out, &runner, quiet)
+            crate::calibrate::calibrate_with(cfg, out, &runner, quiet, &Silent, force)
         }
     }
 }

@@ -72,7 +72,7 @@ enum Command {
         #[arg(long)]
         report: Option<PathBuf>,
         /// End time (s after the gate opens).
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
         until: f64,
         /// Output folder.
         #[arg(long)]
@@ -104,6 +104,9 @@ enum Command {
         /// Run to --until even when the reservoir is empty or nothing moves.
         #[arg(long)]
         no_early_stop: bool,
+        /// Clear an --out folder that holds another run (only the files simulate writes).
+        #[arg(long)]
+        force: bool,
         /// Threads of the run (0 = one per core); 1 is faster when other work keeps the
         /// cores busy.
         #[arg(long, default_value_t = 0)]
@@ -149,6 +152,10 @@ enum Command {
         /// Further sbatch arguments, e.g. "--time=00:30:00 --mem=1G".
         #[arg(long, allow_hyphen_values = true)]
         slurm_args: Option<String>,
+        /// Calibrate into an --out folder that holds a calibration of other settings (its
+        /// stored runs are reused where they match; its report is replaced).
+        #[arg(long)]
+        force: bool,
         /// No progress bars.
         #[arg(long)]
         quiet: bool,
@@ -264,6 +271,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             data,
             no_frames,
             no_early_stop,
+            force,
             threads,
             quiet,
         } => {
@@ -299,7 +307,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(w) = commands::packing_angle_warning(&packing, &scene) {
                 eprintln!("warning: {w}");
             }
-            let s = commands::simulate(&scene, &packing, &options, &out, data.as_deref(), quiet)?;
+            let s = commands::simulate(
+                &scene,
+                &packing,
+                &options,
+                &out,
+                data.as_deref(),
+                quiet,
+                force,
+            )?;
             println!(
                 "{}: t = {:.3} s, {} steps, {:.1} s wall, {:.3e} particle-steps/s, A/A0 = {:.4}, stopped: {}",
                 out.display(),
@@ -323,6 +339,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             runner,
             slurm_partition,
             slurm_args,
+            force,
             quiet,
         } => {
             let overrides = commands::CalibrateOverrides {
@@ -333,6 +350,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 runner,
                 slurm_partition,
                 slurm_args,
+                force,
             };
             let report =
                 commands::calibrate(&angle, &data, config.as_deref(), &out, overrides, quiet)?;

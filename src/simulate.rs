@@ -311,6 +311,115 @@ struct Checkpoint {
     probe_count0: usize,
 }
 
+/// What `simulate` writes into a run folder (and `--force` clears).
+pub const RUN_FILES: [&str; 6] = [
+    "area.csv",
+    "area.svg",
+    "summary.json",
+    "checkpoint.json",
+    "frames",
+    "vtk",
+];
+
+/// Leaves of two JSON values that differ, as dotted paths (at most `limit`).
+pub fn json_differences(a: &serde_json::Value, b: &serde_json::Value, limit: usize) -> Vec<String> {
+    fn walk(
+        a: &serde_json::Value,
+        b: &serde_json::Value,
+        path: String,
+        out: &mut Vec<String>,
+        limit: usize,
+    ) {
+        if out.len() >= limit || a == b {
+            return;
+        }
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                for k in keys {
+                    let null = serde_json::Value::Null;
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    walk(
+                        x.get(k).unwrap_or(&null),
+                        y.get(k).unwrap_or(&null),
+                        p,
+                        out,
+                        limit,
+                    );
+                }
+            }
+            _ => out.push(if path.is_empty() {
+                "(all)".into()
+            } else {
+                path
+            }),
+        }
+    }
+    let mut out = Vec::new();
+    walk(a, b, String::new(), &mut out, limit);
+    out
+}
+
+/// A run folder must hold one run: refuses `out` when its `summary.json` is of another run
+/// (other scene, friction, packing or options), naming what differs, unless `force`, which
+/// clears what `simulate` wrote there ([`RUN_FILES`]; nothing else is touched). The same
+/// run again (a resume) passes.
+pub fn check_run_folder(
+    out: &Path,
+    scene: &Scene,
+    packing_path: &Path,
+    options: &ForwardOptions,
+    force: bool,
+) -> Result<()> {
+    let summary = out.join("summary.json");
+    let Ok(text) = std::fs::read_to_string(&summary) else {
+        return Ok(());
+    };
+    let old: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    let new = serde_json::json!({
+        "scene": scene,
+        "packing": packing_path,
+        "options": options,
+    });
+    let old = serde_json::json!({
+        "scene": old["scene"],
+        "packing": old["packing"],
+        "options": old["options"],
+    });
+    let differs = json_differences(&old, &new, 6);
+    if differs.is_empty() {
+        return Ok(());
+    }
+    if force {
+        for name in RUN_FILES {
+            let p = out.join(name);
+            let removed = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else if p.exists() {
+                std::fs::remove_file(&p)
+            } else {
+                Ok(())
+            };
+            removed.map_err(|e| Error::io(&p, e))?;
+        }
+        return Ok(());
+    }
+    Err(Error::config(
+        "--out",
+        format!(
+            "{} holds another run (its summary.json differs in {}): choose another --out, or pass --force to clear it",
+            out.display(),
+            differs.join(", ")
+        ),
+    ))
+}
+
 /// A fingerprint of the inputs of a run (hex SHA-256 of their JSON).
 pub fn fingerprint<T: Serialize>(value: &T) -> String {
     use sha2::{Digest, Sha256};

@@ -616,3 +616,104 @@ fn trajectories_warn_when_the_run_ends_before_until() {
         stderr(&o)
     );
 }
+
+#[test]
+fn an_output_folder_holds_one_run_and_force_clears_it() {
+    let dir = fixture();
+    let packing = dir.join("packings/a24_s1.csv");
+    let out = dir.join("one-run");
+    let sim = |friction: &str, until: &str, extra: &[&str]| {
+        let mut args = vec![
+            "simulate",
+            "--scene",
+            "tests/data/small.toml",
+            "--packing",
+            packing.to_str().unwrap(),
+            "--friction",
+            friction,
+            "--until",
+            until,
+            "--frame-interval",
+            "0.005",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let o = sim("0.3,0.2,0.1", "0.04", &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // it says which friction it used, and why it stopped, in words
+    assert!(stderr(&o).contains("friction: f_ss = 0.3, f_sb = 0.2, f_sw = 0.1 (--friction)"));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("stopped: reached --until"));
+    let csv_files = |d: &Path| std::fs::read_dir(d).map_or(0, |d| d.count());
+    let frames = csv_files(&out.join("frames"));
+    // the same run again (a resume or a repeat) is welcome
+    let o = sim("0.3,0.2,0.1", "0.04", &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // another friction and a shorter run: refused, naming what differs
+    let o = sim("0.2,0.2,0.1", "0.02", &[]);
+    assert_fails(
+        &o,
+        2,
+        &["holds another run", "friction", "options.until", "--force"],
+    );
+    // --force clears the old run's files: no frame of the longer run is left behind
+    let o = sim("0.2,0.2,0.1", "0.02", &["--force"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let now = csv_files(&out.join("frames"));
+    assert!(now < frames, "{now} frames now, {frames} before");
+    // a negative --until is read as a number and refused as one
+    let o = run(&[
+        "simulate",
+        "--scene",
+        "tests/data/small.toml",
+        "--packing",
+        packing.to_str().unwrap(),
+        "--until",
+        "-1",
+        "--out",
+        "x",
+    ]);
+    assert_fails(&o, 2, &["until", "-1", "positive"]);
+    // a calibration folder of other settings is refused too, naming them
+    let config = dir.join("calib.toml");
+    let cal = dir.join("one-calibration");
+    let o = run(&[
+        "calibrate",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        cal.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run(&[
+        "calibrate",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        cal.to_str().unwrap(),
+        "--quiet",
+        "--max-evaluations",
+        "7",
+    ]);
+    assert_fails(
+        &o,
+        2,
+        &["other settings", "search.max_evaluations", "--force"],
+    );
+    let o = run(&[
+        "calibrate",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        cal.to_str().unwrap(),
+        "--quiet",
+        "--max-evaluations",
+        "7",
+        "--force",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}

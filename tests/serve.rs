@@ -136,10 +136,7 @@ struct Inputs {
 
 fn inputs(tag: &str, max_evaluations: usize) -> Inputs {
     use flumecal::packing;
-    let dir = std::env::temp_dir().join(format!(
-        "flumecal-serve-{}-{tag}",
-        std::process::id()
-    ));
+    let dir = std::env::temp_dir().join(format!("flumecal-serve-{}-{tag}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let scene = flumecal::flume::Scene::from_file(Path::new("tests/data/calib.toml")).unwrap();
     for seed in [1, 2] {

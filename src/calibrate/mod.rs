@@ -319,19 +319,53 @@ pub fn calibrate(
     runner: &dyn Runner,
     quiet: bool,
 ) -> Result<Report> {
-    calibrate_with(config, out, runner, quiet, &Silent)
+    calibrate_with(config, out, runner, quiet, &Silent, false)
 }
 
-/// [`calibrate`], telling `listener` of every evaluation.
+/// Refuses an output folder whose `report.json` is of a calibration with other settings
+/// (naming what differs), unless `force`. The local workers and the runner may differ.
+fn check_out_folder(config: &CalibrationConfig, out: &Path, force: bool) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(out.join("report.json")) else {
+        return Ok(());
+    };
+    let old: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    let mut old = old["config"].clone();
+    let mut new = serde_json::to_value(config).unwrap_or_default();
+    for v in [&mut old, &mut new] {
+        if let Some(o) = v.as_object_mut() {
+            o.remove("runner");
+        }
+        if let Some(o) = v.get_mut("search").and_then(|s| s.as_object_mut()) {
+            o.remove("workers");
+        }
+    }
+    let differs = crate::simulate::json_differences(&old, &new, 6);
+    if differs.is_empty() || force {
+        return Ok(());
+    }
+    Err(Error::config(
+        "--out",
+        format!(
+            "{} holds a calibration of other settings (they differ in {}): choose another --out, or pass --force to calibrate there anyway (its stored runs are reused where they match, its report is replaced)",
+            out.display(),
+            differs.join(", ")
+        ),
+    ))
+}
+
+/// [`calibrate`], telling `listener` of every evaluation; `force` calibrates into a folder
+/// that holds a calibration of other settings.
 pub fn calibrate_with(
     config: CalibrationConfig,
     out: &Path,
     runner: &dyn Runner,
     quiet: bool,
     listener: &dyn Listener,
+    force: bool,
 ) -> Result<Report> {
     let prepared = config.prepare()?;
     let _lock = io::DirLock::acquire(out)?;
+    check_out_folder(&prepared.config, out, force)?;
     let wall = Instant::now();
     let s = &prepared.config.search;
     let planned = match s.strategy {

@@ -144,8 +144,25 @@ pub fn simulated_profiles(run_dir: &Path, settings: &ProfileSettings) -> Result<
     let mut rows = Vec::new();
     for &t in &settings.times {
         let h = 0.5 * settings.delta_t;
-        let before = frame_at(&dir, t - h, settings.frame_tolerance)?;
-        let after = frame_at(&dir, t + h, settings.frame_tolerance)?;
+        // the PTV pair of profile time t is the frames at t -/+ Delta_T/2: say so when one is
+        // missing, in the user's own t
+        let pair = |e: Error| {
+            match e {
+            Error::Input { file, line, field, message } => Error::Input {
+                file,
+                line,
+                field,
+                message: format!(
+                    "the PTV pair of profile time t = {t} s needs frames at {} s and {} s: {message}",
+                    ((t - h) * 1e6).round() / 1e6,
+                    ((t + h) * 1e6).round() / 1e6
+                ),
+            },
+            other => other,
+        }
+        };
+        let before = frame_at(&dir, t - h, settings.frame_tolerance).map_err(pair)?;
+        let after = frame_at(&dir, t + h, settings.frame_tolerance).map_err(pair)?;
         rows.extend(profiles_from_frames(
             &before,
             &after,

@@ -297,7 +297,14 @@ fn worker(shared: Arc<Shared>) {
                     id: &id,
                     cancel: cancel.clone(),
                 };
-                crate::calibrate::calibrate_with(cfg, &folder.join("out"), &runner, true, &listener)
+                crate::calibrate::calibrate_with(
+                    cfg,
+                    &folder.join("out"),
+                    &runner,
+                    true,
+                    &listener,
+                    false,
+                )
             });
         match outcome {
             Ok(report) => shared.update(
