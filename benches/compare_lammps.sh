@@ -18,14 +18,14 @@
 # usage: benches/compare_lammps.sh [VENV_DIR]
 #   VENV_DIR   venv holding bin/lmp (default $LAMMPS_VENV or /tmp/lmp); LAMMPS is installed
 #              there with pip if missing (about a minute, about 400 MB)
-# env: FLUMECAL_LAMMPS_DIR (peer folder, default ../shared/peers/lammps from the crate root),
+# env: FLUMECAL_LAMMPS_DIR (peer folder, default benches/lammps-peer: a copy of the LAMMPS inputs),
 #      TEND (simulated seconds, default 0.2), PAIRS (see above), FLUMECAL_LAMMPS_SKIN (our
 #      Verlet skin as a fraction of D; default the engine's 0.05, the LAMMPS input's is 0.1),
 #      CARGO_TARGET_DIR (passed to cargo as usual)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv=${1:-${LAMMPS_VENV:-/tmp/lmp}}
-peer=${FLUMECAL_LAMMPS_DIR:-$root/../shared/peers/lammps}
+peer=${FLUMECAL_LAMMPS_DIR:-$root/benches/lammps-peer}
 tend=${TEND:-0.2}
 
 if [ ! -x "$venv/bin/lmp" ]; then

@@ -1,13 +1,14 @@
-//! The LAMMPS peer's avalanche scene (../shared/peers/lammps, `in.avalanche` + `in.model`) run
-//! in flumecal's engine with the peer's contact constants, for a side-by-side timing.
+//! The LAMMPS peer's avalanche scene (benches/lammps-peer, a copy of its inputs:
+//! `in.avalanche` + `in.model`) run in flumecal's engine with the peer's contact constants,
+//! for a side-by-side timing.
 //!
 //! Frames: LAMMPS x downstream, y across, z up; ours x downstream, y normal to the base (LAMMPS
 //! z), z across (LAMMPS y). Swapping two axes is a reflection, so spins (pseudovectors) also
 //! change sign.
 //!
-//! Env: FLUMECAL_LAMMPS_DIR (folder with settled.data; default ../shared/peers/lammps from the
-//! crate root), FLUMECAL_LAMMPS_TEND (simulated seconds, default 0.2), FLUMECAL_THREADS (rayon
-//! threads, default 1), FLUMECAL_LAMMPS_SKIN (Verlet skin as a fraction of D; default our
+//! Env: FLUMECAL_LAMMPS_DIR (folder with settled.data; default benches/lammps-peer),
+//! FLUMECAL_LAMMPS_TEND (simulated seconds, default 0.2), FLUMECAL_THREADS (rayon threads,
+//! default 1), FLUMECAL_LAMMPS_SKIN (Verlet skin as a fraction of D; default our
 //! engine's, 0.05; the peer's input uses 0.1, `neighbor 0.0016 bin`), FLUMECAL_INTERLEAVE (a
 //! thread count T: run the scene on one thread and on T side by side in one process, in turns
 //! of 1000 steps, and print both rates and their ratio instead). On more than one thread it
@@ -223,9 +224,7 @@ fn interleaved(dir: &Path, skin: f64, t_end: f64, threads: usize) {
 fn main() {
     let dir = std::env::var("FLUMECAL_LAMMPS_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|_| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/peers/lammps")
-        });
+        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/lammps-peer"));
     let t_end: f64 = std::env::var("FLUMECAL_LAMMPS_TEND")
         .ok()
         .and_then(|s| s.parse().ok())

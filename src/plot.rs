@@ -96,6 +96,20 @@ pub fn plot_area(
         .chain(band.iter().map(|b| b.2));
     let (_, a1) = span(vs.chain([1.0]), (0.0, 1.0));
     render(path, (800, 500), |root| {
+        draw_area(root, simulated, measured, band, title, (t1, a1))
+    })
+}
+
+/// The body of [`plot_area`] on a drawing area; `(t1, a1)` the axes' upper ends.
+fn draw_area(
+    root: &Area,
+    simulated: &[(f64, f64)],
+    measured: &[(f64, f64)],
+    band: &[(f64, f64, f64)],
+    title: &str,
+    (t1, a1): (f64, f64),
+) -> DrawResult {
+    {
         let mut chart = ChartBuilder::on(root)
             .caption(title, (FONT, 22))
             .margin(15)
@@ -155,6 +169,94 @@ pub fn plot_area(
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperRight)
             .label_font((FONT, 15))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+        Ok(())
+    }
+}
+
+/// A calibration's fit: [`plot_area`] above, and below it the residual (simulated minus
+/// measured A/A0 at the measured times, interpolated in the simulated curve) with the spread
+/// of the packing seeds about the measured curve as a shaded band, on a scale where both show.
+pub fn plot_fit(
+    path: &Path,
+    simulated: &[(f64, f64)],
+    measured: &[(f64, f64)],
+    band: &[(f64, f64, f64)],
+    title: &str,
+) -> Result<()> {
+    let ts = simulated
+        .iter()
+        .map(|p| p.0)
+        .chain(measured.iter().map(|p| p.0));
+    let (_, t1) = span(ts, (0.0, 1.0));
+    let vs = simulated
+        .iter()
+        .map(|p| p.1)
+        .chain(measured.iter().map(|p| p.1));
+    let (_, a1) = span(vs.chain([1.0]), (0.0, 1.0));
+    let residual: Vec<(f64, f64)> = measured
+        .iter()
+        .filter_map(|&(t, m)| crate::measure::curve::interpolate(simulated, t).map(|s| (t, s - m)))
+        .filter(|p| p.1.is_finite())
+        .collect();
+    let spread: Vec<(f64, f64, f64)> = band
+        .iter()
+        .filter_map(|&(t, lo, hi)| {
+            crate::measure::curve::interpolate(measured, t).map(|m| (t, lo - m, hi - m))
+        })
+        .filter(|b| b.1.is_finite() && b.2.is_finite())
+        .collect();
+    let extent = residual
+        .iter()
+        .map(|p| p.1.abs())
+        .chain(spread.iter().flat_map(|b| [b.1.abs(), b.2.abs()]))
+        .fold(1e-3, f64::max)
+        * 1.15;
+    render(path, (800, 720), |root| {
+        let (top, bottom) = root.split_vertically(500);
+        draw_area(&top, simulated, measured, band, title, (t1, a1))?;
+        let mut chart = ChartBuilder::on(&bottom)
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(65)
+            .build_cartesian_2d(0.0..t1.max(1e-3), -extent..extent)?;
+        chart
+            .configure_mesh()
+            .x_desc("time t [s]")
+            .y_desc("simulated - measured [-]")
+            .label_style((FONT, 15))
+            .axis_desc_style((FONT, 15))
+            .draw()?;
+        if !spread.is_empty() {
+            let shade = colour(7).mix(0.3);
+            let outline: Vec<(f64, f64)> = spread
+                .iter()
+                .map(|b| (b.0, b.1))
+                .chain(spread.iter().rev().map(|b| (b.0, b.2)))
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline, shade.filled())))?
+                .label("packing seeds about the measured curve")
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled())
+                });
+        }
+        chart.draw_series(LineSeries::new(
+            vec![(0.0, 0.0), (t1, 0.0)],
+            BLACK.stroke_width(1),
+        ))?;
+        let c = colour(0);
+        chart
+            .draw_series(LineSeries::new(residual.clone(), c.stroke_width(2)))?
+            .label("residual of the best fit")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        chart.draw_series(residual.iter().map(|&p| Circle::new(p, 2, c.filled())))?;
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font((FONT, 13))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .draw()?;

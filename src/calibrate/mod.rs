@@ -1045,11 +1045,11 @@ impl Calibration<'_> {
             } else {
                 format!("best_a{}.svg", target.angle)
             };
-            crate::plot::plot_area(
+            crate::plot::plot_fit(
                 &self.out.join(name),
                 &sim,
-                Some(&curve.points()),
-                Some(&band),
+                &curve.points(),
+                &band,
                 &format!(
                     "{} deg: best fit {} (band: {} packing seeds)",
                     target.angle,
