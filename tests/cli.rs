@@ -480,6 +480,8 @@ fn simulate_takes_the_scene_from_a_calibration_report_and_checks_the_packing_aga
             "0.005",
             "--no-frames",
             "--quiet",
+            // one folder for several runs of this test: each replaces the last
+            "--force",
             "--out",
             out.to_str().unwrap(),
         ];
