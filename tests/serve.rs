@@ -270,6 +270,65 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
         &format!("/api/calibrations/{id}/plots/..%2Fstatus.json"),
     );
     assert_eq!(code, 404);
+    // a forward run from its best friction: A(t) and plots
+    let body = format!("{{\"calibration\": \"{id}\", \"until\": 0.05}}");
+    let (code, answer) = request(
+        port,
+        "POST",
+        "/api/simulations",
+        &[("Content-Type", "application/json".into())],
+        body.as_bytes(),
+    );
+    assert_eq!(code, 201, "{answer}");
+    let sim = json(&answer)["id"].as_str().unwrap().to_string();
+    let start = Instant::now();
+    let status = loop {
+        let v = json(&get(port, &format!("/api/simulations/{sim}")).1);
+        if v["state"] != "running" {
+            break v;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "{v}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(status["state"], "done", "{status}");
+    assert_eq!(status["friction"], report["best"]["friction"]);
+    let (code, area) = get(port, &format!("/api/simulations/{sim}/area.csv"));
+    assert!(
+        code == 200 && area.starts_with("t,area_ratio"),
+        "{code} {area}"
+    );
+    let last_t: f64 = area
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((last_t - 0.05).abs() < 1e-9, "ends at {last_t}");
+    let (code, svg) = get(port, &format!("/api/simulations/{sim}/area.svg"));
+    assert!(code == 200 && svg.starts_with("<svg"));
+    let (code, _) = request(
+        port,
+        "POST",
+        "/api/simulations",
+        &[],
+        b"{\"calibration\": \"999\"}",
+    );
+    assert_eq!(code, 404);
+    let (code, answer) = request(
+        port,
+        "POST",
+        "/api/simulations",
+        &[],
+        b"{\"calibraton\": \"1\"}",
+    );
+    assert!(
+        code == 400 && answer.contains("calibraton"),
+        "{code} {answer}"
+    );
+
     // the same inputs through the CLI give the same report
     let cli_out = inputs.dir.join("cli");
     let o = bin()

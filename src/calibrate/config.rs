@@ -231,6 +231,9 @@ impl CalibrationConfig {
                 let keep = c.times.partition_point(|&t| t <= end + 1e-12);
                 c.times.truncate(keep);
                 c.ratios.truncate(keep);
+                if let Some(s) = c.sigmas.as_mut() {
+                    s.truncate(keep);
+                }
                 if c.times.len() < crate::measure::curve::MIN_POINTS {
                     return Err(Error::config(
                         "search.window_end",

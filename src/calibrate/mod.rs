@@ -804,7 +804,10 @@ impl Calibration<'_> {
                 .collect();
             models.push(posterior::NoiseModel::new(
                 target.angle,
-                cfg.posterior.area_sigma,
+                // the curve's own sigma column, else the configured one
+                curve
+                    .measurement_sigma()
+                    .unwrap_or(cfg.posterior.area_sigma),
                 (packing_sigma, count),
                 &residuals,
             ));

@@ -1,5 +1,5 @@
-//! Measured A(t)/A0 curves: CSV `t,area_ratio` (s from the gate opening; -), the input of the
-//! calibration.
+//! Measured A(t)/A0 curves: CSV `t,area_ratio[,sigma]` (s from the gate opening; -; the
+//! measurement standard deviation of A/A0, optional), the input of the calibration.
 
 use crate::error::{Error, Result};
 use crate::io;
@@ -19,12 +19,20 @@ pub struct AreaCurve {
     pub times: Vec<f64>,
     /// A/A0 at those times (-), in [0, 1.05].
     pub ratios: Vec<f64>,
+    /// Measurement standard deviation of each ratio (-), when the file has a `sigma` column.
+    pub sigmas: Option<Vec<f64>>,
 }
 
 impl AreaCurve {
     /// The last measured time (s): a calibration run simulates up to here.
     pub fn end_time(&self) -> f64 {
         self.times.last().copied().unwrap_or(0.0)
+    }
+
+    /// Root mean square of the `sigma` column, if any: the measurement sigma of the curve.
+    pub fn measurement_sigma(&self) -> Option<f64> {
+        let s = self.sigmas.as_ref()?;
+        Some((s.iter().map(|v| v * v).sum::<f64>() / s.len().max(1) as f64).sqrt())
     }
 
     /// The (t, ratio) points.
@@ -39,15 +47,17 @@ impl AreaCurve {
 
 /// Parses a curve; errors name the file, the line and the column.
 pub fn parse_area_curve(file: &Path, text: &str) -> Result<AreaCurve> {
-    let table = io::parse_table(file, text, &["t", "area_ratio"], &[])?;
+    let table = io::parse_table(file, text, &["t", "area_ratio"], &["sigma"])?;
     let (ct, ca) = (
         table.column("t").unwrap_or(0),
         table.column("area_ratio").unwrap_or(1),
     );
+    let cs = table.column("sigma");
     let mut curve = AreaCurve {
         file: file.to_path_buf(),
         times: Vec::new(),
         ratios: Vec::new(),
+        sigmas: cs.map(|_| Vec::new()),
     };
     let mut previous: Option<(usize, f64)> = None;
     for (line, row) in &table.rows {
@@ -80,6 +90,18 @@ pub fn parse_area_curve(file: &Path, text: &str) -> Result<AreaCurve> {
                 "area_ratio",
                 format!("{a} is outside [0, {MAX_AREA_RATIO}]; the column is A(t)/A0, not an area"),
             ));
+        }
+        if let (Some(c), Some(sigmas)) = (cs, curve.sigmas.as_mut()) {
+            let sigma = row[c];
+            if !(0.0..=1.0).contains(&sigma) {
+                return Err(Error::input(
+                    file,
+                    *line,
+                    "sigma",
+                    format!("{sigma} is not a standard deviation of A/A0 in [0, 1]"),
+                ));
+            }
+            sigmas.push(sigma);
         }
         previous = Some((*line, t));
         curve.times.push(t);
@@ -130,6 +152,17 @@ mod tests {
     fn accepts_a_good_curve() {
         let c = parse("t,area_ratio\n0,1\n0.1,0.9\n0.2,0.7\n").unwrap();
         assert_eq!(c.end_time(), 0.2);
+        assert_eq!(c.measurement_sigma(), None);
+    }
+
+    #[test]
+    fn a_sigma_column_gives_the_measurement_sigma_and_is_checked() {
+        let c = parse("t,area_ratio,sigma\n0,1,0.003\n0.1,0.9,0.004\n0.2,0.7,0.0\n").unwrap();
+        // the root mean square: sqrt((9 + 16 + 0) / 3) 1e-3
+        let want = (25.0f64 / 3.0).sqrt() * 1e-3;
+        assert!((c.measurement_sigma().unwrap() - want).abs() < 1e-15);
+        let e = parse("t,area_ratio,sigma\n0,1,0.003\n0.1,0.9,-1\n0.2,0.7,0.0\n").unwrap_err();
+        assert!(e.to_string().contains("a.csv:3: field `sigma`"), "{e}");
     }
 
     #[test]

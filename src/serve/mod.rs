@@ -11,7 +11,9 @@
 //! per file it names), `GET /api/calibrations`, `GET /api/calibrations/{id}`,
 //! `GET /api/calibrations/{id}/events` (server-sent events), `GET .../report`,
 //! `GET .../plots/{name}.svg`, `DELETE /api/calibrations/{id}` (cancel; finished evaluations
-//! are kept), and the dashboard at `/`.
+//! are kept), `POST /api/simulations` (a forward run from a calibration's best friction;
+//! `GET /api/simulations/{id}` and its `area.csv`, `area.svg`, `summary.json`), and the
+//! dashboard at `/`.
 
 use crate::calibrate::config::CalibrationConfig;
 use crate::calibrate::{Evaluation, Listener, Stage};
@@ -342,6 +344,9 @@ fn router(shared: Arc<Shared>) -> Router {
         .route("/api/calibrations/{id}/events", get(events))
         .route("/api/calibrations/{id}/report", get(report))
         .route("/api/calibrations/{id}/plots/{name}", get(plot))
+        .route("/api/simulations", axum::routing::post(simulate))
+        .route("/api/simulations/{id}", get(simulation))
+        .route("/api/simulations/{id}/{file}", get(simulation_file))
         .layer(middleware::from_fn_with_state(shared.clone(), authorise));
     Router::new()
         .route("/", get(|| async { Html(DASHBOARD) }))
@@ -624,6 +629,191 @@ async fn submit(State(shared): State<Arc<Shared>>, mut multipart: Multipart) -> 
         .push_back(id.clone());
     shared.wake.notify_one();
     (StatusCode::CREATED, Json(serde_json::json!({"id": id}))).into_response()
+}
+
+/// `POST /api/simulations`: a forward run from a finished calibration's best friction.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulationRequest {
+    /// The calibration whose best friction, scene and first packing the run takes.
+    pub calibration: String,
+    /// End time (s); default: the last measured time of the target.
+    pub until: Option<f64>,
+    /// Which target's angle (degrees); default: the first target's.
+    pub angle: Option<f64>,
+}
+
+/// `GET /api/simulations/{id}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimulationStatus {
+    /// Identifier (`s` and a number).
+    pub id: String,
+    /// The calibration it came from.
+    pub calibration: String,
+    /// `"running"`, `"done"` or `"failed"`.
+    pub state: String,
+    /// (f_ss, f_sb, f_sw) it ran with.
+    pub friction: [f64; 3],
+    /// Tilt (degrees).
+    pub angle: f64,
+    /// End time (s).
+    pub until: f64,
+    /// A/A0 at the end.
+    pub final_area_ratio: Option<f64>,
+    /// Error message of a failed run.
+    pub error: Option<String>,
+}
+
+async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
+    let request: SimulationRequest = match serde_json::from_slice(&body) {
+        Ok(r) => r,
+        Err(e) => return fail(StatusCode::BAD_REQUEST, format!("request body: {e}")),
+    };
+    let Some(status) = shared.status(&request.calibration) else {
+        return fail(
+            StatusCode::NOT_FOUND,
+            format!("no calibration {}", request.calibration),
+        );
+    };
+    if status.state != CalibrationState::Done {
+        return fail(
+            StatusCode::CONFLICT,
+            format!("calibration {} is {:?}, not done", status.id, status.state),
+        );
+    }
+    let folder = shared.dir.join(&status.id);
+    let report: crate::calibrate::Report =
+        match std::fs::read_to_string(folder.join("out/report.json"))
+            .map_err(|e| e.to_string())
+            .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+        {
+            Ok(r) => r,
+            Err(e) => {
+                return fail(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    format!("reading its report: {e}"),
+                )
+            }
+        };
+    let target = match request.angle {
+        Some(a) => report.targets.iter().position(|t| t.angle == a),
+        None => Some(0),
+    };
+    let Some(t) = target.filter(|&t| t < report.targets.len()) else {
+        return fail(
+            StatusCode::BAD_REQUEST,
+            "angle: not one of the calibration's targets",
+        );
+    };
+    let angle = report.targets[t].angle;
+    let until = request.until.unwrap_or(report.targets[t].end_time);
+    if !(until.is_finite() && until > 0.0 && until <= 60.0) {
+        return fail(StatusCode::BAD_REQUEST, "until: must be 0 to 60 s");
+    }
+    let mut scene = report.config.scene.clone();
+    scene.angle = angle;
+    scene.pairs.set_friction(report.best.friction);
+    let seed = report.config.packing_seeds[0];
+    let name = format!("a{angle}_s{seed}.csv");
+    let packing = [
+        folder.join("input").join(&name),
+        folder.join("out/packings").join(&name),
+    ]
+    .into_iter()
+    .find(|p| p.exists());
+    let Some(packing) = packing else {
+        return fail(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("the calibration's packing {name} is gone"),
+        );
+    };
+    let sims = shared.dir.join("simulations");
+    let _ = std::fs::create_dir_all(&sims);
+    let next = std::fs::read_dir(&sims)
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| {
+                    e.file_name()
+                        .to_str()
+                        .and_then(|n| n.strip_prefix('s'))
+                        .and_then(|n| n.parse::<u64>().ok())
+                })
+                .max()
+                .unwrap_or(0)
+        })
+        .unwrap_or(0)
+        + 1;
+    let id = format!("s{next:06}");
+    let out = sims.join(&id);
+    let mut record = SimulationStatus {
+        id: id.clone(),
+        calibration: status.id.clone(),
+        state: "running".into(),
+        friction: report.best.friction,
+        angle,
+        until,
+        final_area_ratio: None,
+        error: None,
+    };
+    if let Err(e) = io::write_json(&out.join("status.json"), &record) {
+        return fail(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
+    }
+    let data = report.targets[t].data.clone();
+    std::thread::spawn(move || {
+        let options = crate::simulate::ForwardOptions {
+            until,
+            ptv_times: Vec::new(),
+            frame_interval: None,
+            ..Default::default()
+        };
+        let measured = data.exists().then_some(data.as_path());
+        match crate::commands::simulate(&scene, &packing, &options, &out, measured, true, true) {
+            Ok(summary) => {
+                record.state = "done".into();
+                record.final_area_ratio = summary.final_area_ratio;
+            }
+            Err(e) => {
+                record.state = "failed".into();
+                record.error = Some(e.to_string());
+            }
+        }
+        let _ = io::write_json(&out.join("status.json"), &record);
+    });
+    (StatusCode::CREATED, Json(serde_json::json!({"id": id}))).into_response()
+}
+
+async fn simulation(State(shared): State<Arc<Shared>>, UrlPath(id): UrlPath<String>) -> Response {
+    if !safe_name(&id) {
+        return fail(StatusCode::NOT_FOUND, "no such simulation");
+    }
+    match std::fs::read(shared.dir.join("simulations").join(&id).join("status.json")) {
+        Ok(bytes) => ([(header::CONTENT_TYPE, "application/json")], bytes).into_response(),
+        Err(_) => fail(StatusCode::NOT_FOUND, format!("no simulation {id}")),
+    }
+}
+
+async fn simulation_file(
+    State(shared): State<Arc<Shared>>,
+    UrlPath((id, file)): UrlPath<(String, String)>,
+) -> Response {
+    let kind = match file.as_str() {
+        "area.csv" => "text/csv",
+        "area.svg" => "image/svg+xml",
+        "summary.json" => "application/json",
+        _ => {
+            return fail(
+                StatusCode::NOT_FOUND,
+                "files: area.csv, area.svg, summary.json",
+            )
+        }
+    };
+    if !safe_name(&id) {
+        return fail(StatusCode::NOT_FOUND, "no such simulation");
+    }
+    match std::fs::read(shared.dir.join("simulations").join(&id).join(&file)) {
+        Ok(bytes) => ([(header::CONTENT_TYPE, kind)], bytes).into_response(),
+        Err(_) => fail(StatusCode::NOT_FOUND, format!("no {file} for {id} (yet)")),
+    }
 }
 
 #[cfg(test)]
