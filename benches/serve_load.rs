@@ -4,7 +4,7 @@
 //!
 //! Needs the release binary: `cargo build --release && cargo bench --bench serve_load`.
 //! Env: FLUMECAL_LOAD_POLLERS (50), FLUMECAL_LOAD_STREAMS (20), FLUMECAL_LOAD_INTERVAL_MS
-//! (each poller's pause between requests, 20). About 2 minutes on 2 cores.
+//! (each poller's pause between requests, 1000: a dashboard's pace). About 2 minutes on 2 cores.
 
 use flumecal::packing;
 use std::io::{Read, Write};
@@ -158,7 +158,7 @@ fn main() {
     // 2. the same calibration (a fresh folder) under load
     let pollers = env("FLUMECAL_LOAD_POLLERS", 50);
     let streams = env("FLUMECAL_LOAD_STREAMS", 20);
-    let pause = Duration::from_millis(env("FLUMECAL_LOAD_INTERVAL_MS", 20) as u64);
+    let pause = Duration::from_millis(env("FLUMECAL_LOAD_INTERVAL_MS", 1000) as u64);
     let id = submit(port, &parts);
     let stop = Arc::new(AtomicBool::new(false));
     let latencies = Arc::new(Mutex::new(Vec::<f64>::new()));
