@@ -418,24 +418,35 @@ fn best_friction(path: &Path, report: &serde_json::Value) -> Result<[f64; 3]> {
     Ok([f[0], f[1], f[2]])
 }
 
-/// Command-line settings that override a calibration config's.
-#[derive(Debug, Clone, Default)]
+/// Command-line settings that override a calibration config's (`calibrate`'s flags).
+#[derive(Debug, Clone, Default, clap::Args)]
 pub struct CalibrateOverrides {
-    /// `--workers`.
+    /// Worker threads (0 = one per core; at most the number of cores), overriding the config.
+    #[arg(long)]
     pub workers: Option<usize>,
-    /// `--packing-dir`.
+    /// Folder of ready packings `a{angle}_s{seed}.csv` (e.g. data/packings), overriding the config.
+    #[arg(long)]
     pub packing_dir: Option<PathBuf>,
-    /// `--strategy`.
+    /// Search strategy, overriding the config: grid-nm (the paper's grid + Nelder-Mead) or
+    /// bayes (Gaussian-process surrogate with a posterior).
+    #[arg(long, value_enum)]
     pub strategy: Option<crate::calibrate::strategy::StrategyKind>,
-    /// `--max-evaluations`.
+    /// Evaluation budget (search and repeats), overriding the config.
+    #[arg(long)]
     pub max_evaluations: Option<usize>,
-    /// `--runner`.
+    /// Where the runs execute: local (this machine's cores) or slurm (one job array per
+    /// batch; the output folder and this binary must be on a filesystem the nodes share).
+    #[arg(long, value_enum)]
     pub runner: Option<crate::calibrate::slurm::RunnerKind>,
-    /// `--slurm-partition`.
+    /// Slurm partition of the tasks.
+    #[arg(long)]
     pub slurm_partition: Option<String>,
-    /// `--slurm-args`.
+    /// Further sbatch arguments, e.g. "--time=00:30:00 --mem=1G".
+    #[arg(long, allow_hyphen_values = true)]
     pub slurm_args: Option<String>,
-    /// `--force`: calibrate into a folder that holds a calibration of other settings.
+    /// Calibrate into an --out folder that holds a calibration of other settings (its
+    /// stored runs are reused where they match; its report is replaced).
+    #[arg(long)]
     pub force: bool,
 }
 

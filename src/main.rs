@@ -129,33 +129,9 @@ enum Command {
         /// Output folder: evaluations, packings, report.json, plots. Rerun to resume.
         #[arg(long)]
         out: PathBuf,
-        /// Worker threads (0 = one per core; at most the number of cores), overriding the config.
-        #[arg(long)]
-        workers: Option<usize>,
-        /// Folder of ready packings `a{angle}_s{seed}.csv` (e.g. data/packings), overriding the config.
-        #[arg(long)]
-        packing_dir: Option<PathBuf>,
-        /// Search strategy, overriding the config: grid-nm (the paper's grid + Nelder-Mead) or
-        /// bayes (Gaussian-process surrogate with a posterior).
-        #[arg(long, value_enum)]
-        strategy: Option<flumecal::calibrate::strategy::StrategyKind>,
-        /// Evaluation budget (search and repeats), overriding the config.
-        #[arg(long)]
-        max_evaluations: Option<usize>,
-        /// Where the runs execute: local (this machine's cores) or slurm (one job array per
-        /// batch; the output folder and this binary must be on a filesystem the nodes share).
-        #[arg(long, value_enum)]
-        runner: Option<flumecal::calibrate::slurm::RunnerKind>,
-        /// Slurm partition of the tasks.
-        #[arg(long)]
-        slurm_partition: Option<String>,
-        /// Further sbatch arguments, e.g. "--time=00:30:00 --mem=1G".
-        #[arg(long, allow_hyphen_values = true)]
-        slurm_args: Option<String>,
-        /// Calibrate into an --out folder that holds a calibration of other settings (its
-        /// stored runs are reused where they match; its report is replaced).
-        #[arg(long)]
-        force: bool,
+        /// Settings that override the config's.
+        #[command(flatten)]
+        overrides: commands::CalibrateOverrides,
         /// No progress bars.
         #[arg(long)]
         quiet: bool,
@@ -332,26 +308,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             data,
             config,
             out,
-            workers,
-            packing_dir,
-            strategy,
-            max_evaluations,
-            runner,
-            slurm_partition,
-            slurm_args,
-            force,
+            overrides,
             quiet,
         } => {
-            let overrides = commands::CalibrateOverrides {
-                workers,
-                packing_dir,
-                strategy,
-                max_evaluations,
-                runner,
-                slurm_partition,
-                slurm_args,
-                force,
-            };
             let report =
                 commands::calibrate(&angle, &data, config.as_deref(), &out, overrides, quiet)?;
             print!("{}", flumecal::calibrate::summary_text(&report));

@@ -330,7 +330,7 @@ pub fn plot_profiles(
                 .axis_desc_style((FONT, 16))
                 .x_labels(5);
             if k == 0 {
-                mesh.y_desc("depth y [m]");
+                mesh.y_desc("y above the base [m]");
             }
             mesh.draw()?;
             let Some(&x) = xs.get(k) else { continue };
@@ -423,7 +423,7 @@ pub fn plot_trajectories(
         chart
             .configure_mesh()
             .x_desc("downstream x [m]")
-            .y_desc("height y [m]")
+            .y_desc("y above the base [m]")
             .label_style((FONT, 15))
             .axis_desc_style((FONT, 17))
             .draw()?;
@@ -840,13 +840,16 @@ mod tests {
             &paths[1],
             &[
                 "u [m/s]",
-                "depth y [m]",
+                "y above the base [m]",
                 "x = 0.08 m",
                 "t = 0.3 s",
                 "measured",
             ],
         );
-        check(&paths[2], &["downstream x [m]", "height y [m]", "tracer 0"]);
+        check(
+            &paths[2],
+            &["downstream x [m]", "y above the base [m]", "tracer 0"],
+        );
         check(
             &paths[3],
             &[

@@ -682,40 +682,26 @@ fn an_output_folder_holds_one_run_and_force_clears_it() {
     // a calibration folder of other settings is refused too, naming them
     let config = dir.join("calib.toml");
     let cal = dir.join("one-calibration");
-    let o = run(&[
-        "calibrate",
-        "--config",
-        config.to_str().unwrap(),
-        "--out",
-        cal.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let calibrate = |extra: &[&str]| {
+        let mut args = vec![
+            "calibrate",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            cal.to_str().unwrap(),
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let o = calibrate(&[]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let o = run(&[
-        "calibrate",
-        "--config",
-        config.to_str().unwrap(),
-        "--out",
-        cal.to_str().unwrap(),
-        "--quiet",
-        "--max-evaluations",
-        "7",
-    ]);
+    let o = calibrate(&["--max-evaluations", "7"]);
     assert_fails(
         &o,
         2,
         &["other settings", "search.max_evaluations", "--force"],
     );
-    let o = run(&[
-        "calibrate",
-        "--config",
-        config.to_str().unwrap(),
-        "--out",
-        cal.to_str().unwrap(),
-        "--quiet",
-        "--max-evaluations",
-        "7",
-        "--force",
-    ]);
+    let o = calibrate(&["--max-evaluations", "7", "--force"]);
     assert!(o.status.success(), "{}", stderr(&o));
 }

@@ -171,6 +171,21 @@ fn inputs(tag: &str, max_evaluations: usize) -> Inputs {
     Inputs { dir, parts }
 }
 
+/// The report of `flumecal calibrate` on the same inputs, into `<inputs>/<name>`.
+fn cli_report(inputs: &Inputs, name: &str) -> serde_json::Value {
+    let out = inputs.dir.join(name);
+    let o = bin()
+        .args(["calibrate", "--config"])
+        .arg(inputs.dir.join("config.toml"))
+        .arg("--out")
+        .arg(&out)
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    json(&std::fs::read_to_string(out.join("report.json")).unwrap())
+}
+
 fn wait_state(port: u16, id: &str, states: &[&str], limit: Duration) -> serde_json::Value {
     let start = Instant::now();
     loop {
@@ -330,21 +345,7 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
     );
 
     // the same inputs through the CLI give the same report
-    let cli_out = inputs.dir.join("cli");
-    let o = bin()
-        .args([
-            "calibrate",
-            "--config",
-            inputs.dir.join("config.toml").to_str().unwrap(),
-            "--out",
-            cli_out.to_str().unwrap(),
-            "--quiet",
-        ])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let cli: serde_json::Value =
-        json(&std::fs::read_to_string(cli_out.join("report.json")).unwrap());
+    let cli = cli_report(&inputs, "cli");
     assert_eq!(objectives(&cli), objectives(&report));
 
     // the event stream of a running calibration: one event per evaluation, then its end
@@ -518,20 +519,7 @@ fn a_server_killed_with_kill_9_finishes_its_calibration_after_a_restart_with_the
         "the restart reused the stored runs"
     );
     // an uninterrupted calibration of the same inputs
-    let out = inputs.dir.join("uninterrupted");
-    let o = bin()
-        .args([
-            "calibrate",
-            "--config",
-            inputs.dir.join("config.toml").to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--quiet",
-        ])
-        .output()
-        .unwrap();
-    assert!(o.status.success());
-    let clean = json(&std::fs::read_to_string(out.join("report.json")).unwrap());
+    let clean = cli_report(&inputs, "uninterrupted");
     assert_eq!(objectives(&report), objectives(&clean));
     assert_eq!(report["best"], clean["best"]);
     assert_eq!(report["posterior"], clean["posterior"]);

@@ -321,10 +321,17 @@ impl Strategy for BayesianSearch {
                 );
                 return Ok(());
             }
+            // a point already evaluated (the optimum of EI can sit on a bound it sat on
+            // before) teaches nothing: left out, and a batch of only such points ends the search
             let frictions: Vec<[f64; 3]> = points
                 .iter()
                 .map(|u| to_friction(u, bounds, &free))
+                .filter(|f| !trials.iter().any(|t| t.friction == *f))
                 .collect();
+            if frictions.is_empty() {
+                self.stopped_by = "the acquisition proposed only points already evaluated".into();
+                return Ok(());
+            }
             self.log.push(BatchLog {
                 trials: trials.len(),
                 points: frictions.clone(),
@@ -332,7 +339,13 @@ impl Strategy for BayesianSearch {
                 noise_sd: noise,
                 lengths: gp.hyper().lengths.clone(),
             });
+            let before = trials.len();
             ev.evaluate(&frictions, Stage::Acquisition, f64::INFINITY)?;
+            if ev.trials().len() == before {
+                // the evaluator answered from its records without a new trial
+                self.stopped_by = "no new evaluation was made".into();
+                return Ok(());
+            }
         }
     }
 }
