@@ -473,6 +473,7 @@ impl Runner for SlurmRunner {
             let mut retry = Vec::new();
             let mut pending = 0;
             let mut running = 0;
+            let mut waiting_for = String::new();
             for &i in &open {
                 let Some(Some(queue)) = queues.get(&tracked[i].array) else {
                     continue; // squeue failed: the controller is away, wait
@@ -486,10 +487,12 @@ impl Runner for SlurmRunner {
                         }
                         if q.state == "PENDING" {
                             pending += 1;
+                            if waiting_for.is_empty() {
+                                waiting_for = q.reason.clone();
+                            }
                         } else {
                             running += 1;
                         }
-                        let _ = &q.reason;
                     }
                     None => {
                         let since = *missing_since.entry(i).or_insert_with(Instant::now);
@@ -552,7 +555,10 @@ impl Runner for SlurmRunner {
                     "slurm controller not answering; waiting (results are files, nothing is lost)"
                         .to_string()
                 } else {
-                    format!("slurm: {running} running, {pending} pending")
+                    match waiting_for.as_str() {
+                        "" => format!("slurm: {running} running, {pending} pending"),
+                        why => format!("slurm: {running} running, {pending} pending ({why})"),
+                    }
                 });
             }
             std::thread::sleep(poll);

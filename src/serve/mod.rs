@@ -513,7 +513,6 @@ fn check_paths(cfg: &CalibrationConfig, input: &Path) -> std::result::Result<(),
 
 async fn submit(State(shared): State<Arc<Shared>>, mut multipart: Multipart) -> Response {
     let mut parts: Vec<(String, Bytes)> = Vec::new();
-    let mut total = 0usize;
     loop {
         let field = match multipart.next_field().await {
             Ok(Some(f)) => f,
@@ -542,7 +541,6 @@ async fn submit(State(shared): State<Arc<Shared>>, mut multipart: Multipart) -> 
                 format!("part `{name}` is over {} MiB", MAX_PART_BYTES >> 20),
             );
         }
-        total += bytes.len();
         if parts.iter().any(|(n, _)| *n == name) {
             return fail(
                 StatusCode::BAD_REQUEST,
@@ -551,7 +549,6 @@ async fn submit(State(shared): State<Arc<Shared>>, mut multipart: Multipart) -> 
         }
         parts.push((name, bytes));
     }
-    let _ = total;
     if !parts.iter().any(|(n, _)| n == "config") {
         return fail(
             StatusCode::BAD_REQUEST,
