@@ -59,8 +59,16 @@ PartitionName=debug Nodes=localhost Default=YES MaxTime=INFINITE State=UP OverSu
 CONF
 }
 
-running() { # pid file -> 0 when its process lives
-  [ -f "$1" ] && kill -0 "$(cat "$1")" 2>/dev/null
+running() { # pid file, program name -> 0 when that program lives under that pid
+  local pid
+  [ -f "$1" ] || return 1
+  pid=$(cat "$1")
+  kill -0 "$pid" 2>/dev/null || return 1
+  # a daemon killed with SIGKILL stays a zombie until its parent reaps it (here, maybe
+  # never): kill -0 still succeeds on it, so a zombie counts as not running
+  grep -q '^State:[[:space:]]*Z' "/proc/$pid/status" 2>/dev/null && return 1
+  # a stale pid file may name a pid that another program has since taken
+  [ -z "${2:-}" ] || grep -qx "$2" "/proc/$pid/comm" 2>/dev/null
 }
 
 start() {
@@ -72,14 +80,15 @@ start() {
     /usr/sbin/mungekey --create >/dev/null 2>&1 || dd if=/dev/urandom of=/etc/munge/munge.key bs=1024 count=1 2>/dev/null
     chown munge:munge /etc/munge/munge.key && chmod 400 /etc/munge/munge.key
   fi
-  if ! running /run/munge/munged.pid; then
+  if ! running /run/munge/munged.pid munged; then
     runuser -u munge -- /usr/sbin/munged
   fi
-  running "$DIR/run/slurmctld.pid" || /usr/sbin/slurmctld
-  running "$DIR/run/slurmd.pid" || /usr/sbin/slurmd
-  # wait for the node to be idle
-  for _ in $(seq 1 60); do
-    if sinfo -h -o '%t' 2>/dev/null | grep -qE '^(idle|mix|alloc)'; then
+  running "$DIR/run/slurmctld.pid" slurmctld || /usr/sbin/slurmctld
+  running "$DIR/run/slurmd.pid" slurmd || /usr/sbin/slurmd
+  # wait for the node to be idle (each sinfo bounded: without a controller it retries ~10 s)
+  local deadline=$((SECONDS + 60))
+  while [ "$SECONDS" -lt "$deadline" ]; do
+    if timeout 5 sinfo -h -o '%t' 2>/dev/null | grep -qE '^(idle|mix|alloc)'; then
       echo "Slurm is up: export SLURM_CONF=$CONF"
       return 0
     fi
@@ -91,13 +100,13 @@ start() {
 }
 
 stop() {
-  for f in "$DIR/run/slurmd.pid" "$DIR/run/slurmctld.pid"; do
-    if running "$f"; then
-      kill "$(cat "$f")" || true
+  for d in slurmd slurmctld; do
+    if running "$DIR/run/$d.pid" "$d"; then
+      kill "$(cat "$DIR/run/$d.pid")" || true
     fi
   done
   for _ in $(seq 1 40); do
-    running "$DIR/run/slurmd.pid" || running "$DIR/run/slurmctld.pid" || break
+    running "$DIR/run/slurmd.pid" slurmd || running "$DIR/run/slurmctld.pid" slurmctld || break
     sleep 0.25
   done
   echo "Slurm stopped (munged left running)"
