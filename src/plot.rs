@@ -8,6 +8,7 @@ use crate::error::{Error, Result};
 use crate::io;
 use crate::measure::profiles::{MeasuredPoint, ProfileRow};
 use crate::measure::trajectories::{Tracer, TracerTrack};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
@@ -123,22 +124,7 @@ fn draw_area(
             .label_style((FONT, 15))
             .axis_desc_style((FONT, 17))
             .draw()?;
-        let good = |v: &&(f64, f64, f64)| v.0.is_finite() && v.1.is_finite() && v.2.is_finite();
-        let band: Vec<&(f64, f64, f64)> = band.iter().filter(good).collect();
-        if !band.is_empty() {
-            let shade = colour(7).mix(0.3);
-            let outline: Vec<(f64, f64)> = band
-                .iter()
-                .map(|b| (b.0, b.1))
-                .chain(band.iter().rev().map(|b| (b.0, b.2)))
-                .collect();
-            chart
-                .draw_series(std::iter::once(Polygon::new(outline, shade.filled())))?
-                .label("spread over packing seeds")
-                .legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled())
-                });
-        }
+        draw_band(&mut chart, band, "spread over packing seeds")?;
         let sim: Vec<(f64, f64)> = simulated
             .iter()
             .copied()
@@ -174,6 +160,32 @@ fn draw_area(
             .draw()?;
         Ok(())
     }
+}
+
+/// A shaded band (t, low, high) with a legend entry; non-finite rows are left out.
+fn draw_band<'a, 'b>(
+    chart: &mut ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    band: &[(f64, f64, f64)],
+    label: &str,
+) -> DrawResult {
+    let band: Vec<&(f64, f64, f64)> = band
+        .iter()
+        .filter(|b| b.0.is_finite() && b.1.is_finite() && b.2.is_finite())
+        .collect();
+    if band.is_empty() {
+        return Ok(());
+    }
+    let shade = colour(7).mix(0.3);
+    let outline: Vec<(f64, f64)> = band
+        .iter()
+        .map(|b| (b.0, b.1))
+        .chain(band.iter().rev().map(|b| (b.0, b.2)))
+        .collect();
+    chart
+        .draw_series(std::iter::once(Polygon::new(outline, shade.filled())))?
+        .label(label)
+        .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled()));
+    Ok(())
 }
 
 /// A calibration's fit: [`plot_area`] above, and below it the residual (simulated minus
@@ -229,20 +241,11 @@ pub fn plot_fit(
             .label_style((FONT, 15))
             .axis_desc_style((FONT, 15))
             .draw()?;
-        if !spread.is_empty() {
-            let shade = colour(7).mix(0.3);
-            let outline: Vec<(f64, f64)> = spread
-                .iter()
-                .map(|b| (b.0, b.1))
-                .chain(spread.iter().rev().map(|b| (b.0, b.2)))
-                .collect();
-            chart
-                .draw_series(std::iter::once(Polygon::new(outline, shade.filled())))?
-                .label("packing seeds about the measured curve")
-                .legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled())
-                });
-        }
+        draw_band(
+            &mut chart,
+            &spread,
+            "packing seeds about the measured curve",
+        )?;
         chart.draw_series(LineSeries::new(
             vec![(0.0, 0.0), (t1, 0.0)],
             BLACK.stroke_width(1),

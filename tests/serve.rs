@@ -186,6 +186,22 @@ fn cli_report(inputs: &Inputs, name: &str) -> serde_json::Value {
     json(&std::fs::read_to_string(out.join("report.json")).unwrap())
 }
 
+/// Waits (at most a minute) until calibration `id` has recorded `n` evaluations.
+fn wait_evaluations(port: u16, id: &str, n: u64) {
+    let start = Instant::now();
+    while json(&get(port, &format!("/api/calibrations/{id}")).1)["evaluations_done"]
+        .as_u64()
+        .unwrap()
+        < n
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "fewer than {n} evaluations"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 fn wait_state(port: u16, id: &str, states: &[&str], limit: Duration) -> serde_json::Value {
     let start = Instant::now();
     loop {
@@ -369,15 +385,7 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
     let long = self::inputs("long", 10);
     let (_, body) = submit(port, &long.parts, None);
     let third = json(&body)["id"].as_str().unwrap().to_string();
-    let start = Instant::now();
-    while json(&get(port, &format!("/api/calibrations/{third}")).1)["evaluations_done"]
-        .as_u64()
-        .unwrap()
-        < 1
-    {
-        assert!(start.elapsed() < Duration::from_secs(60));
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_evaluations(port, &third, 1);
     let (code, _) = request(
         port,
         "DELETE",
@@ -500,15 +508,7 @@ fn a_server_killed_with_kill_9_finishes_its_calibration_after_a_restart_with_the
     let (code, body) = submit(port, &inputs.parts, None);
     assert_eq!(code, 201, "{body}");
     let id = json(&body)["id"].as_str().unwrap().to_string();
-    let start = Instant::now();
-    while json(&get(port, &format!("/api/calibrations/{id}")).1)["evaluations_done"]
-        .as_u64()
-        .unwrap()
-        < 2
-    {
-        assert!(start.elapsed() < Duration::from_secs(60));
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_evaluations(port, &id, 2);
     server.kill();
     let server = Server::start(&state, port, &[]);
     let done = wait_state(port, &id, &["done", "failed"], Duration::from_secs(120));

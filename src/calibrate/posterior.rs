@@ -195,7 +195,7 @@ pub struct Posterior {
     pub correlation: [[f64; 3]; 3],
     /// Coefficients whose interval spans more than a third of the search range.
     pub poorly_determined: Vec<String>,
-    /// Number of quasi-random samples and their effective number (Kish).
+    /// Number of quasi-random samples.
     pub samples: usize,
     /// Kish's effective sample size of the weights.
     pub effective_samples: f64,
@@ -203,8 +203,7 @@ pub struct Posterior {
     pub noise: Vec<NoiseModel>,
     /// Evaluations the surrogate was fitted on.
     pub surrogate_points: usize,
-    /// Fitted surrogate length scales (share of the search range) of the free coefficients
-    /// and its noise standard deviation in ln(misfit).
+    /// Fitted surrogate length scales (share of the search range) of the free coefficients.
     pub surrogate_lengths: Vec<f64>,
     /// Noise standard deviation of the surrogate, in ln(misfit).
     pub surrogate_noise: f64,

@@ -399,7 +399,8 @@ impl Runner for SlurmRunner {
             if let Err(e) = io::write_json(&path, &JobFile::new(job, &self.out)) {
                 return jobs.iter().map(|j| transient(j, e.to_string())).collect();
             }
-            // a stale result of another threshold must not be taken for this one's
+            // a stored result settles the job only if `RunResult::answer` says so (a stale
+            // stopped-early one of a lower threshold does not)
             tracked.push(Tracked {
                 key,
                 array: String::new(),
