@@ -208,7 +208,11 @@ pub fn read_area_samples(path: &Path) -> Result<Vec<(f64, f64)>> {
     if !path.exists() {
         return Ok(Vec::new());
     }
-    let t = crate::io::read_table(path, &["t", "area_ratio"], &["in_reservoir", "count_ratio"])?;
+    let t = crate::io::read_table(
+        path,
+        &["t", "area_ratio"],
+        &["in_reservoir", "count_ratio", "x_front"],
+    )?;
     let (ct, ca) = (
         t.column("t").unwrap_or(0),
         t.column("area_ratio").unwrap_or(1),
@@ -421,6 +425,15 @@ fn best_friction(path: &Path, report: &serde_json::Value) -> Result<[f64; 3]> {
 /// Command-line settings that override a calibration config's (`calibrate`'s flags).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct CalibrateOverrides {
+    /// Measured velocity profiles CSV `t,x,y,u[,sigma]`, one per --angle in order (or none).
+    #[arg(long)]
+    pub profiles: Vec<PathBuf>,
+    /// Measured tracer paths CSV `id,t,x,y[,sigma]`, one per --angle in order (or none).
+    #[arg(long)]
+    pub tracers: Vec<PathBuf>,
+    /// Measured front positions CSV `t,x_front[,sigma]`, one per --angle in order (or none).
+    #[arg(long)]
+    pub front: Vec<PathBuf>,
     /// Worker threads (0 = one per core; at most the number of cores), overriding the config.
     #[arg(long)]
     pub workers: Option<usize>,
@@ -460,6 +473,9 @@ pub fn calibrate(
     quiet: bool,
 ) -> Result<crate::calibrate::Report> {
     let CalibrateOverrides {
+        profiles,
+        tracers,
+        front,
         workers,
         packing_dir,
         strategy,
@@ -484,13 +500,32 @@ pub fn calibrate(
             ),
         ));
     }
+    for (flag, files) in [
+        ("--profiles", &profiles),
+        ("--tracers", &tracers),
+        ("--front", &front),
+    ] {
+        if !files.is_empty() && files.len() != angles.len() {
+            return Err(Error::config(
+                flag,
+                format!(
+                    "{} files for {} --angle: give one after each --angle, in the same order, or none",
+                    files.len(),
+                    angles.len()
+                ),
+            ));
+        }
+    }
     if !angles.is_empty() {
         cfg.targets = angles
             .iter()
             .zip(data)
-            .map(|(&angle, d)| Target {
-                angle,
-                data: d.clone(),
+            .enumerate()
+            .map(|(k, (&angle, d))| Target {
+                profiles: profiles.get(k).cloned(),
+                tracers: tracers.get(k).cloned(),
+                front: front.get(k).cloned(),
+                ..Target::area(angle, d.clone())
             })
             .collect();
     }

@@ -778,6 +778,8 @@ mod tests {
                 x: r.x,
                 y: r.y + 0.004,
                 u: r.u_x * 1.1,
+                sigma: None,
+                line: 0,
             })
             .collect();
         let p_prof = dir.join("profiles.svg");
@@ -818,6 +820,8 @@ mod tests {
                     .skip(1)
                     .map(|p| (p.0, [p.1[0] * 1.03, p.1[1]]))
                     .collect(),
+                sigma: None,
+                lines: Vec::new(),
             })
             .collect();
         let p_traj = dir.join("trajectories.svg");

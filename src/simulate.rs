@@ -32,6 +32,9 @@ pub struct AreaSample {
     pub in_reservoir: usize,
     /// `in_reservoir` over its value at t = 0 (-).
     pub count_ratio: f64,
+    /// Front position (m), see [`crate::measure::front`].
+    #[serde(default)]
+    pub x_front: f64,
 }
 
 /// Measures A(t)/A0 and the count in the reservoir of a simulation.
@@ -41,6 +44,7 @@ pub struct AreaProbe {
     area0: f64,
     count0: usize,
     diameters: Vec<f64>,
+    gate_x: f64,
 }
 
 impl AreaProbe {
@@ -55,6 +59,7 @@ impl AreaProbe {
             area0: 1.0,
             count0: 1,
             diameters: Vec::new(),
+            gate_x: scene.reservoir.length,
         };
         let (area, count) = probe.raw(sim);
         probe.area0 = area.max(f64::MIN_POSITIVE);
@@ -83,6 +88,11 @@ impl AreaProbe {
             area_ratio: area / self.area0,
             in_reservoir: count,
             count_ratio: count as f64 / self.count0 as f64,
+            x_front: crate::measure::front::front_position(
+                &sim.particles.position,
+                &sim.particles.radius,
+                self.gate_x,
+            ),
         }
     }
 }
@@ -430,14 +440,24 @@ pub fn fingerprint<T: Serialize>(value: &T) -> String {
         .collect()
 }
 
-/// Writes `area.csv` (t, area_ratio, in_reservoir, count_ratio).
+/// Writes `area.csv` (t, area_ratio, in_reservoir, count_ratio, x_front).
 pub fn write_area_csv(path: &Path, samples: &[AreaSample]) -> Result<()> {
-    let rows = samples
-        .iter()
-        .map(|s| vec![s.time, s.area_ratio, s.in_reservoir as f64, s.count_ratio]);
+    let rows = samples.iter().map(|s| {
+        vec![
+            s.time,
+            s.area_ratio,
+            s.in_reservoir as f64,
+            s.count_ratio,
+            s.x_front,
+        ]
+    });
     io::write_atomic(
         path,
-        io::format_csv(&["t", "area_ratio", "in_reservoir", "count_ratio"], rows).as_bytes(),
+        io::format_csv(
+            &["t", "area_ratio", "in_reservoir", "count_ratio", "x_front"],
+            rows,
+        )
+        .as_bytes(),
     )
 }
 

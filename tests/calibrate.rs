@@ -257,6 +257,8 @@ fn a_pool_runs_at_most_its_workers_at_once_and_refuses_more_workers_than_cores()
             times: vec![0.0, 0.01, 0.02],
             measured: vec![1.0; 3],
             stop_above: f64::INFINITY,
+            observations: Default::default(),
+            weights: [0.0; 3],
         })
         .collect();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());

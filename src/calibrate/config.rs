@@ -7,17 +7,83 @@ use crate::contact::{validate_friction, MAX_FRICTION};
 use crate::error::{Error, Result};
 use crate::flume::{parse_toml, validate_angle, Scene};
 use crate::measure::curve::{read_area_curve, AreaCurve};
+use crate::measure::front::read_front;
+use crate::measure::observables::{Observable, Observations};
+use crate::measure::profiles::read_measured_profiles;
+use crate::measure::trajectories::read_tracers;
+use crate::measure::velocity::WallFilter;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-/// One measured curve at one tilt.
+/// The measurements at one tilt: the A(t) curve, and optionally PTV profiles, tracer paths
+/// and the front.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Target {
     /// Tilt (degrees).
     pub angle: f64,
-    /// CSV `t,area_ratio` (relative to the config file's folder when read from TOML).
+    /// CSV `t,area_ratio[,sigma]` (relative to the config file's folder when read from TOML).
     pub data: PathBuf,
+    /// CSV `t,x,y,u[,sigma]` of measured velocity depth profiles.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub profiles: Option<PathBuf>,
+    /// CSV `id,t,x,y[,sigma]` of tracer paths (the t = 0 rows pick the spheres).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracers: Option<PathBuf>,
+    /// CSV `t,x_front[,sigma]` of the front position.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub front: Option<PathBuf>,
+}
+
+impl Target {
+    /// A target of the A(t) curve `data` alone.
+    pub fn area(angle: f64, data: impl Into<PathBuf>) -> Self {
+        Target {
+            angle,
+            data: data.into(),
+            profiles: None,
+            tracers: None,
+            front: None,
+        }
+    }
+
+    /// The files of the observables beyond A(t) (profiles, tracers, front).
+    pub fn extra_files(&self) -> [Option<&PathBuf>; 3] {
+        [
+            self.profiles.as_ref(),
+            self.tracers.as_ref(),
+            self.front.as_ref(),
+        ]
+    }
+}
+
+/// Measurement standard deviations of the observables, used where a file has no `sigma`
+/// column: they make A/A0, velocities and positions add up in the objective.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObservableSettings {
+    /// Of A/A0 (-): image segmentation, gate timing (0.005 unless given here or, as 0.4.0
+    /// spelled it, under `[posterior]`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub area_sigma: Option<f64>,
+    /// Of a PTV velocity (m/s): a sub-pixel displacement error over Delta_T = 2 ms.
+    pub velocity_sigma: f64,
+    /// Of a tracer or front position (m): a quarter of a sphere diameter.
+    pub position_sigma: f64,
+}
+
+/// A/A0's measurement standard deviation when none is given.
+pub const DEFAULT_AREA_SIGMA: f64 = 0.005;
+
+impl Default for ObservableSettings {
+    fn default() -> Self {
+        ObservableSettings {
+            area_sigma: None,
+            velocity_sigma: 0.05,
+            position_sigma: 0.004,
+        }
+    }
 }
 
 /// Deserializes an array of exactly `N` values: serde's own arrays take the first `N` of a
@@ -113,8 +179,10 @@ pub struct Search {
 pub struct PosteriorSettings {
     /// Credible level of the reported intervals.
     pub level: f64,
-    /// Measurement standard deviation of A/A0 (image segmentation, gate timing).
-    pub area_sigma: f64,
+    /// Measurement standard deviation of A/A0: the spelling of 0.4.0, read as
+    /// `observables.area_sigma`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub area_sigma: Option<f64>,
     /// Quasi-random samples per stage.
     pub samples: usize,
 }
@@ -123,7 +191,7 @@ impl Default for PosteriorSettings {
     fn default() -> Self {
         PosteriorSettings {
             level: 0.9,
-            area_sigma: 0.005,
+            area_sigma: None,
             samples: 16384,
         }
     }
@@ -169,6 +237,8 @@ pub struct CalibrationConfig {
     pub packing_dir: Option<PathBuf>,
     /// The posterior's settings.
     pub posterior: PosteriorSettings,
+    /// Measurement standard deviations of the observables.
+    pub observables: ObservableSettings,
     /// Where the runs execute (this machine, or a Slurm cluster).
     pub runner: super::slurm::SlurmSettings,
 }
@@ -183,18 +253,24 @@ impl Default for CalibrationConfig {
             packing_seeds: vec![1, 2, 3],
             packing_dir: None,
             posterior: PosteriorSettings::default(),
+            observables: ObservableSettings::default(),
             runner: super::slurm::SlurmSettings::default(),
         }
     }
 }
 
-/// A validated configuration with its measured curves loaded.
+/// A validated configuration with its measurements loaded.
 #[derive(Debug, Clone)]
 pub struct Prepared {
     /// The configuration.
     pub config: CalibrationConfig,
     /// Measured curve of each target.
     pub curves: Vec<AreaCurve>,
+    /// The other observables of each target (empty ones for A(t) alone).
+    pub observations: Vec<Arc<Observations>>,
+    /// Measurement sigma of each target's observables: area, profiles, tracers, front (the
+    /// file's `sigma` column, else the configured one).
+    pub sigmas: Vec<[f64; 4]>,
 }
 
 impl CalibrationConfig {
@@ -204,8 +280,18 @@ impl CalibrationConfig {
         let mut c: CalibrationConfig = parse_toml(path, &text)?;
         let base = path.parent().unwrap_or(Path::new("."));
         for t in &mut c.targets {
-            if t.data.is_relative() {
-                t.data = base.join(&t.data);
+            for f in [
+                Some(&mut t.data),
+                t.profiles.as_mut(),
+                t.tracers.as_mut(),
+                t.front.as_mut(),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                if f.is_relative() {
+                    *f = base.join(&*f);
+                }
             }
         }
         if let Some(d) = &mut c.packing_dir {
@@ -246,10 +332,136 @@ impl CalibrationConfig {
                 }
             }
         }
+        let mut observations = Vec::new();
+        let mut sigmas = Vec::new();
+        for (t, curve) in self.targets.iter().zip(&curves) {
+            let obs = self.observations_of(t, curve.end_time())?;
+            let o = &self.observables;
+            let area = curve.measurement_sigma().unwrap_or(self.area_sigma());
+            sigmas.push([
+                area,
+                obs.file_sigma(Observable::Profiles)
+                    .unwrap_or(o.velocity_sigma),
+                obs.file_sigma(Observable::Tracers)
+                    .unwrap_or(o.position_sigma),
+                obs.file_sigma(Observable::Front)
+                    .unwrap_or(o.position_sigma),
+            ]);
+            observations.push(Arc::new(obs));
+        }
         Ok(Prepared {
             config: self,
             curves,
+            observations,
+            sigmas,
         })
+    }
+
+    /// The measurement sigma of A/A0 (`observables.area_sigma`, or 0.4.0's
+    /// `posterior.area_sigma`, else [`DEFAULT_AREA_SIGMA`]).
+    pub fn area_sigma(&self) -> f64 {
+        self.observables
+            .area_sigma
+            .or(self.posterior.area_sigma)
+            .unwrap_or(DEFAULT_AREA_SIGMA)
+    }
+
+    /// Loads and checks the observables beyond A(t) of target `t`, whose run ends at
+    /// `run_end` (s, the last A(t) time kept); with a window, later points are left out.
+    fn observations_of(&self, t: &Target, run_end: f64) -> Result<Observations> {
+        let scene = &self.scene;
+        let mut obs = Observations {
+            files: t.extra_files().map(|f| f.cloned()),
+            diameter: scene.spheres.diameter,
+            wall: WallFilter {
+                wall_z: 0.0,
+                max_distance: scene.spheres.diameter,
+            },
+            gate_x: scene.reservoir.length,
+            ..Observations::default()
+        };
+        let windowed = self.search.window_end.is_some();
+        let h = 0.5 * obs.ptv_interval;
+        // a point past the run's end: left out under a window, else an error naming it
+        let past = |file: &Path, line: usize, what: &str, time: f64| -> Result<bool> {
+            if time <= run_end + 1e-9 {
+                Ok(false)
+            } else if windowed {
+                Ok(true)
+            } else {
+                Err(Error::input(
+                    file,
+                    line,
+                    "t",
+                    format!(
+                        "{what} at {time} s is past the run's end: the runs stop at the A(t) curve's last time, {run_end} s; measure A(t) as long, or set search.window_end to leave later points out"
+                    ),
+                ))
+            }
+        };
+        if let Some(f) = &t.profiles {
+            for p in read_measured_profiles(f)? {
+                if !(p.x > 0.0 && p.x <= obs.gate_x) {
+                    return Err(Error::input(
+                        f,
+                        p.line,
+                        "x",
+                        format!(
+                            "profile station x = {} m is outside the reservoir (0 to {} m from its back wall): PTV profiles are measured in the reservoir",
+                            p.x, obs.gate_x
+                        ),
+                    ));
+                }
+                if p.t < h {
+                    return Err(Error::input(
+                        f,
+                        p.line,
+                        "t",
+                        format!("profile time {} s is before Delta_T/2 = {h} s: its PTV pair would start before the gate opened", p.t),
+                    ));
+                }
+                if !(p.y >= 0.0) {
+                    return Err(Error::input(
+                        f,
+                        p.line,
+                        "y",
+                        format!("height {} m is below the base", p.y),
+                    ));
+                }
+                if !past(f, p.line, "the profile's PTV pair", p.t + h)? {
+                    obs.profiles.push(p);
+                }
+            }
+        }
+        if let Some(f) = &t.tracers {
+            for mut tr in read_tracers(f)? {
+                let mut keep = Vec::new();
+                for (&(time, q), &line) in tr.path.iter().zip(&tr.lines) {
+                    if !past(f, line, &format!("tracer {}'s point", tr.id), time)? {
+                        keep.push(((time, q), line));
+                    }
+                }
+                tr.path = keep.iter().map(|k| k.0).collect();
+                tr.lines = keep.iter().map(|k| k.1).collect();
+                obs.tracers.push(tr);
+            }
+            if obs.tracers.iter().all(|tr| tr.path.is_empty()) {
+                return Err(Error::input(
+                    f,
+                    0,
+                    "t",
+                    "no tracer has a measured point after t = 0 within the run: nothing to compare",
+                ));
+            }
+        }
+        if let Some(f) = &t.front {
+            for p in read_front(f)? {
+                if !past(f, p.line, "the front", p.t)? {
+                    obs.front.push(p);
+                }
+            }
+        }
+        Ok(obs)
     }
 
     /// Checks the settings (not the data files).
@@ -312,11 +524,34 @@ impl CalibrationConfig {
                 "must lie between 0 and 1 (e.g. 0.9)",
             ));
         }
-        if !(p.area_sigma.is_finite() && (0.0..=1.0).contains(&p.area_sigma)) {
+        for (name, v) in [
+            ("posterior.area_sigma", p.area_sigma),
+            ("observables.area_sigma", self.observables.area_sigma),
+        ] {
+            if v.is_some_and(|v| !(v.is_finite() && (0.0..=1.0).contains(&v))) {
+                return Err(Error::config(
+                    name,
+                    "must be a standard deviation of A/A0 in [0, 1]",
+                ));
+            }
+        }
+        if p.area_sigma.is_some() && self.observables.area_sigma.is_some() {
             return Err(Error::config(
                 "posterior.area_sigma",
-                "must be a standard deviation of A/A0 in [0, 1]",
+                "is given twice: keep observables.area_sigma only",
             ));
+        }
+        let o = &self.observables;
+        for (name, v, unit) in [
+            ("observables.velocity_sigma", o.velocity_sigma, "m/s"),
+            ("observables.position_sigma", o.position_sigma, "m"),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::config(
+                    name,
+                    format!("{v} {unit} must be a standard deviation > 0"),
+                ));
+            }
         }
         if !(256..=1 << 20).contains(&p.samples) {
             return Err(Error::config("posterior.samples", "must be 256 to 1048576"));

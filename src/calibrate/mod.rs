@@ -21,6 +21,7 @@
 pub mod config;
 pub mod design;
 pub mod gp;
+pub mod objective;
 pub mod posterior;
 pub mod runner;
 pub mod slurm;
@@ -28,6 +29,7 @@ pub mod strategy;
 
 use crate::error::{Error, Result};
 use crate::io;
+use crate::measure::observables::Observable;
 use crate::packing::{self, Packing};
 use config::{CalibrationConfig, Prepared};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
@@ -68,8 +70,12 @@ pub struct Evaluation {
     /// Objective: sum over targets of the mean square difference (a lower bound when
     /// stopped early; the failure penalty when failed).
     pub objective: f64,
-    /// Mean square difference per target (-).
+    /// Objective per target (-): its A/A0 mean square plus its other observables' shares.
     pub per_target: Vec<f64>,
+    /// Mean square of simulated minus measured per target and observable, each in its own
+    /// unit squared: [area, profiles, tracers, front] (0 where absent).
+    #[serde(default)]
+    pub per_observable: Vec<[f64; 4]>,
     /// True when some run blew up.
     pub failed: bool,
     /// True when stopped early (objective is a lower bound).
@@ -125,10 +131,13 @@ pub struct Best {
     pub friction: [f64; 3],
     /// Objective on the common packing.
     pub objective: f64,
-    /// Its square root: RMS difference of A/A0 (-).
+    /// Its square root (-): the RMS difference of A/A0 when A(t) is the only observable.
     pub rms: f64,
-    /// Mean square difference per target.
+    /// Objective per target.
     pub per_target: Vec<f64>,
+    /// Each observable's share, per target.
+    #[serde(default)]
+    pub contributions: Vec<objective::Contribution>,
     /// Mean objective over all packing seeds.
     pub mean_over_seeds: f64,
 }
@@ -146,6 +155,20 @@ pub struct TargetRecord {
     pub points: usize,
     /// Last measured time (s): the runs end there.
     pub end_time: f64,
+    /// The files of the other observables.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub observations: Vec<ObservationRecord>,
+}
+
+/// A file of measurements beyond A(t) as the report records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObservationRecord {
+    /// Which observable.
+    pub observable: Observable,
+    /// The file.
+    pub file: PathBuf,
+    /// SHA-256 of its bytes.
+    pub sha256: String,
 }
 
 /// `report.json`.
@@ -556,21 +579,18 @@ impl Calibration<'_> {
         let mut jobs = Vec::new();
         let mut labels = Vec::new();
         for f in frictions {
-            for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
-                let (packing, key) = &self.packings[seed_index][t];
-                let n = curve.times.len() as f64;
-                jobs.push(Job {
-                    scene: scene_for(cfg, target.angle, *f),
-                    packing: packing.clone(),
-                    packing_key: key.clone(),
-                    times: curve.times.clone(),
-                    measured: curve.ratios.clone(),
-                    stop_above: if cfg.search.early_stopping {
+            for (t, target) in cfg.targets.iter().enumerate() {
+                let n = self.prepared.curves[t].times.len() as f64;
+                jobs.push(self.job(
+                    *f,
+                    seed_index,
+                    t,
+                    if cfg.search.early_stopping {
                         stop_above * n
                     } else {
                         f64::INFINITY
                     },
-                });
+                ));
                 labels.push(format!(
                     "{} at {} deg, seed {}",
                     label(*f),
@@ -618,6 +638,7 @@ impl Calibration<'_> {
                 seed,
                 objective: 0.0,
                 per_target: Vec::new(),
+                per_observable: Vec::new(),
                 failed: false,
                 stopped_early: false,
                 reused: true,
@@ -630,12 +651,13 @@ impl Calibration<'_> {
                     .as_ref()
                     .expect("every job has a result");
                 let n = self.prepared.curves[t].times.len() as f64;
-                let ms = if r.failed.is_some() {
-                    penalty
+                let (ms, per_observable) = if r.failed.is_some() {
+                    (penalty, [penalty; 4])
                 } else {
-                    r.partial_sse / n
+                    (r.partial_sse / n, self.mean_squares(t, r))
                 };
                 e.per_target.push(ms);
+                e.per_observable.push(per_observable);
                 e.failed |= r.failed.is_some();
                 e.stopped_early |= r.stopped_early;
                 e.reused &= *reused;
@@ -734,29 +756,70 @@ impl Calibration<'_> {
         })
     }
 
-    /// The simulated A/A0 of friction `f` on packing seed index `k` for target `t`, when a
-    /// complete run of it is stored.
-    fn stored_curve(&self, f: [f64; 3], k: usize, t: usize) -> Option<Vec<f64>> {
+    /// The job of friction `f` on packing seed index `k` for target `t`.
+    fn job(&self, f: [f64; 3], k: usize, t: usize, stop_above: f64) -> Job {
         let cfg = &self.prepared.config;
         let curve = &self.prepared.curves[t];
         let (packing, key) = &self.packings[k][t];
-        let job = Job {
+        let observations = self.prepared.observations[t].clone();
+        Job {
             scene: scene_for(cfg, cfg.targets[t].angle, f),
             packing: packing.clone(),
             packing_key: key.clone(),
             times: curve.times.clone(),
             measured: curve.ratios.clone(),
-            stop_above: f64::INFINITY,
-        };
-        self.store
-            .get(&job.key())
-            .filter(|r| r.complete)
-            .map(|r| r.simulated)
+            stop_above,
+            weights: objective::weights(curve.times.len(), self.prepared.sigmas[t], &observations),
+            observations,
+        }
     }
 
-    /// The noise model of each target: measurement sigma, packing sigma pooled over the
-    /// friction sets run on several packings, the best fit's residuals.
-    fn noise_models(&self, best: &Evaluation) -> Option<Vec<posterior::NoiseModel>> {
+    /// Mean squares of target `t`'s observables in run `r` ([area, profiles, tracers,
+    /// front], own units squared; 0 where absent).
+    fn mean_squares(&self, t: usize, r: &RunResult) -> [f64; 4] {
+        let obs = &self.prepared.observations[t];
+        let curve = &self.prepared.curves[t];
+        let area: f64 = r
+            .simulated
+            .iter()
+            .zip(&curve.ratios)
+            .map(|(s, m)| (s - m).powi(2))
+            .sum();
+        let mut out = [area / curve.times.len() as f64, 0.0, 0.0, 0.0];
+        for (i, k) in Observable::EXTRA.into_iter().enumerate() {
+            let n = obs.measured(k).len();
+            if n > 0 {
+                out[i + 1] = obs.sse(k, r.observed.of(k)) / n as f64;
+            }
+        }
+        out
+    }
+
+    /// The complete run of friction `f` on packing seed index `k` for target `t`, when one
+    /// is stored.
+    fn stored_run(&self, f: [f64; 3], k: usize, t: usize) -> Option<RunResult> {
+        let job = self.job(f, k, t, f64::INFINITY);
+        self.store.get(&job.key()).filter(|r| r.complete)
+    }
+
+    /// The simulated values of observable `kind` of friction `f` on packing seed index `k`
+    /// for target `t` (A/A0 at the curve's times for [`Observable::Area`]), when a complete
+    /// run of it is stored.
+    fn stored_values(&self, f: [f64; 3], k: usize, t: usize, kind: Observable) -> Option<Vec<f64>> {
+        let r = self.stored_run(f, k, t)?;
+        match kind {
+            Observable::Area => Some(r.simulated),
+            _ => r.observed.of(kind).iter().copied().collect(),
+        }
+    }
+
+    /// The noise model of each target's observables, with the target's index and the
+    /// observable's slot in [area, profiles, tracers, front]: measurement sigma, packing
+    /// sigma pooled over the friction sets run on several packings, the best fit's residuals.
+    fn noise_models(
+        &self,
+        best: &Evaluation,
+    ) -> Option<Vec<(usize, usize, posterior::NoiseModel)>> {
         let cfg = &self.prepared.config;
         let mut repeated: Vec<[f64; 3]> = Vec::new();
         for e in self
@@ -770,47 +833,62 @@ impl Calibration<'_> {
         }
         let mut models = Vec::new();
         for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
-            let mut pooled = 0.0;
-            let mut count = 0;
-            for &f in &repeated {
-                let curves: Vec<Vec<f64>> = (0..cfg.packing_seeds.len())
-                    .filter_map(|k| self.stored_curve(f, k, t))
-                    .collect();
-                if curves.len() < 2 {
+            let obs = &self.prepared.observations[t];
+            let best_run = self.stored_run(best.friction, 0, t)?;
+            for (slot, kind) in objective::ALL.into_iter().enumerate() {
+                let measured: Vec<f64> = match kind {
+                    Observable::Area => curve.ratios.clone(),
+                    _ => obs.measured(kind).iter().map(|m| m.1).collect(),
+                };
+                if measured.is_empty() {
                     continue;
                 }
-                let m = curves.len() as f64;
-                let points = curve.times.len();
-                let variance: f64 = (0..points)
-                    .map(|i| {
-                        let mean = curves.iter().map(|c| c[i]).sum::<f64>() / m;
-                        curves.iter().map(|c| (c[i] - mean).powi(2)).sum::<f64>() / (m - 1.0)
-                    })
-                    .sum::<f64>()
-                    / points as f64;
-                pooled += variance;
-                count += 1;
+                let mut pooled = 0.0;
+                let mut count = 0;
+                for &f in &repeated {
+                    let runs: Vec<Vec<f64>> = (0..cfg.packing_seeds.len())
+                        .filter_map(|k| self.stored_values(f, k, t, kind))
+                        .filter(|v| v.len() == measured.len())
+                        .collect();
+                    if runs.len() < 2 {
+                        continue;
+                    }
+                    let m = runs.len() as f64;
+                    let points = measured.len();
+                    let variance: f64 = (0..points)
+                        .map(|i| {
+                            let mean = runs.iter().map(|c| c[i]).sum::<f64>() / m;
+                            runs.iter().map(|c| (c[i] - mean).powi(2)).sum::<f64>() / (m - 1.0)
+                        })
+                        .sum::<f64>()
+                        / points as f64;
+                    pooled += variance;
+                    count += 1;
+                }
+                let packing_sigma = if count > 0 {
+                    (pooled / count as f64).sqrt()
+                } else {
+                    0.0
+                };
+                let residuals: Vec<f64> = match kind {
+                    Observable::Area => best_run
+                        .simulated
+                        .iter()
+                        .zip(&curve.ratios)
+                        .map(|(s, m)| s - m)
+                        .collect(),
+                    _ => obs.residuals(kind, best_run.observed.of(kind)),
+                };
+                let mut model = posterior::NoiseModel::new(
+                    target.angle,
+                    // the file's own sigma column, else the configured one
+                    self.prepared.sigmas[t][slot],
+                    (packing_sigma, count),
+                    &residuals,
+                );
+                model.observable = kind;
+                models.push((t, slot, model));
             }
-            let packing_sigma = if count > 0 {
-                (pooled / count as f64).sqrt()
-            } else {
-                0.0
-            };
-            let residuals: Vec<f64> = self
-                .stored_curve(best.friction, 0, t)?
-                .iter()
-                .zip(&curve.ratios)
-                .map(|(s, m)| s - m)
-                .collect();
-            models.push(posterior::NoiseModel::new(
-                target.angle,
-                // the curve's own sigma column, else the configured one
-                curve
-                    .measurement_sigma()
-                    .unwrap_or(cfg.posterior.area_sigma),
-                (packing_sigma, count),
-                &residuals,
-            ));
         }
         Some(models)
     }
@@ -836,8 +914,14 @@ impl Calibration<'_> {
                 objective: 1.0
                     + models
                         .iter()
-                        .zip(&e.per_target)
-                        .map(|(m, &ms)| m.misfit(ms))
+                        .map(|(t, slot, m)| {
+                            // 0.4.0 evaluations held per_target alone (A/A0)
+                            let ms = e
+                                .per_observable
+                                .get(*t)
+                                .map_or(e.per_target[*t], |o| o[*slot]);
+                            m.misfit(ms)
+                        })
                         .sum::<f64>(),
                 stopped_early: false,
                 failed: e.failed,
@@ -852,9 +936,10 @@ impl Calibration<'_> {
         let (mut p, sample) =
             posterior::on_surrogate(&gp, bounds, settings.samples, settings.level);
         let mut note = format!(
-            "uniform prior on the bounds; likelihood of the A/A0 residuals with the noise per target in `noise`, evaluated on a Gaussian-process surrogate of the misfit fitted to {} finished evaluations (its uncertainty integrated)",
+            "uniform prior on the bounds; likelihood of the residuals of every observable with the noise per target and observable in `noise`, evaluated on a Gaussian-process surrogate of the misfit fitted to {} finished evaluations (its uncertainty integrated)",
             gp.len()
         );
+        let models: Vec<posterior::NoiseModel> = models.into_iter().map(|m| m.2).collect();
         if models.iter().any(|m| m.packing_repeats == 0) {
             note += "; no friction set was run on a second packing, so the packing noise is unknown: add packing seeds";
         }
@@ -948,13 +1033,26 @@ impl Calibration<'_> {
             .iter()
             .zip(&self.prepared.curves)
             .map(|(t, c)| {
-                let bytes = std::fs::read(&t.data).map_err(|e| Error::io(&t.data, e))?;
+                let hash = |f: &Path| -> Result<String> {
+                    Ok(sha256_hex(&std::fs::read(f).map_err(|e| Error::io(f, e))?))
+                };
+                let mut observations = Vec::new();
+                for (kind, file) in Observable::EXTRA.into_iter().zip(t.extra_files()) {
+                    if let Some(file) = file {
+                        observations.push(ObservationRecord {
+                            observable: kind,
+                            file: file.clone(),
+                            sha256: hash(file)?,
+                        });
+                    }
+                }
                 Ok(TargetRecord {
                     angle: t.angle,
                     data: t.data.clone(),
-                    sha256: sha256_hex(&bytes),
+                    sha256: hash(&t.data)?,
                     points: c.times.len(),
                     end_time: c.end_time(),
+                    observations,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -967,6 +1065,23 @@ impl Calibration<'_> {
                 objective: best.objective,
                 rms: best.objective.sqrt(),
                 per_target: best.per_target.clone(),
+                contributions: (0..cfg.targets.len())
+                    .flat_map(|t| {
+                        let obs = &self.prepared.observations[t];
+                        let points = [
+                            self.prepared.curves[t].times.len(),
+                            obs.measured(Observable::Profiles).len(),
+                            obs.measured(Observable::Tracers).len(),
+                            obs.measured(Observable::Front).len(),
+                        ];
+                        objective::contributions(
+                            cfg.targets[t].angle,
+                            points,
+                            best.per_observable[t],
+                            self.prepared.sigmas[t],
+                        )
+                    })
+                    .collect(),
                 mean_over_seeds: noise.mean,
             },
             identifiability: Identifiability {
@@ -1022,7 +1137,7 @@ impl Calibration<'_> {
         let cfg = &self.prepared.config;
         for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
             let curves: Vec<Vec<f64>> = (0..cfg.packing_seeds.len())
-                .filter_map(|k| self.stored_curve(report.best.friction, k, t))
+                .filter_map(|k| self.stored_values(report.best.friction, k, t, Observable::Area))
                 .collect();
             let Some(first) = curves.first() else {
                 continue;
@@ -1091,6 +1206,25 @@ pub fn summary_text(r: &Report) -> String {
         "best friction: f_ss = {:.4}, f_sb = {:.4}, f_sw = {:.4}\nRMS of A/A0: {:.5} (objective {:.3e}); mean over {} packing seeds {:.3e}\nnoise floor (spread over seeds): {:.3e} (std {:.3e})\n",
         f[0], f[1], f[2], r.best.rms, r.best.objective, r.noise_floor.seeds.len(), r.noise_floor.mean, r.noise_floor.spread, r.noise_floor.std
     );
+    if r.best
+        .contributions
+        .iter()
+        .any(|c| c.observable != Observable::Area)
+    {
+        s += "contributions to the objective (RMS in the observable's unit, and over its sigma):\n";
+        for c in &r.best.contributions {
+            s += &format!(
+                "  {} deg {:<8} {:>4} values  RMS {:.4} {:<3}  RMS/sigma {:.2}  objective {:.3e}\n",
+                c.angle,
+                c.observable.name(),
+                c.points,
+                c.rms,
+                c.observable.unit(),
+                c.normalised_rms,
+                c.objective
+            );
+        }
+    }
     let names = ["f_ss", "f_sb", "f_sw"];
     s += &format!(
         "within the noise floor of the best: {} evaluations\n",

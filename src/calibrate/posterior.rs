@@ -21,6 +21,7 @@
 
 use super::design::halton;
 use super::gp::Gp;
+use crate::measure::observables::Observable;
 use serde::{Deserialize, Serialize};
 
 /// Names of the coefficients, in order.
@@ -211,11 +212,14 @@ pub struct Posterior {
     pub note: String,
 }
 
-/// The noise of one target's residuals, as the likelihood uses it.
+/// The noise of one observable's residuals at one target, as the likelihood uses it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NoiseModel {
     /// Tilt (degrees).
     pub angle: f64,
+    /// Which observable (A/A0 unless said; sigmas below in its unit).
+    #[serde(default = "area")]
+    pub observable: Observable,
     /// Measured points.
     pub points: usize,
     /// Measurement standard deviation of A/A0 (configured or from the curve).
@@ -262,6 +266,7 @@ impl NoiseModel {
         let sigma = predicted.max(best_rms).max(1e-6);
         NoiseModel {
             angle,
+            observable: Observable::Area,
             points: n,
             measurement_sigma,
             packing_sigma,
@@ -278,6 +283,10 @@ impl NoiseModel {
     pub fn misfit(&self, ms: f64) -> f64 {
         self.effective_points * ms / (2.0 * self.sigma * self.sigma)
     }
+}
+
+fn area() -> Observable {
+    Observable::Area
 }
 
 /// Weighted quantile of values `v` with normalised weights `w`.

@@ -11,6 +11,7 @@
 use crate::error::{Error, Result};
 use crate::flume::Scene;
 use crate::io;
+use crate::measure::observables::{Observable, Observations, Recorder, Simulated};
 use crate::packing::Packing;
 use crate::simulate::{self, AreaProbe, Flow};
 use serde::{Deserialize, Serialize};
@@ -33,6 +34,11 @@ pub struct Job {
     pub measured: Vec<f64>,
     /// Stop once the running sum of squared differences exceeds this (infinity: never).
     pub stop_above: f64,
+    /// The observables beyond A(t) measured along the run (empty: A(t) alone).
+    pub observations: Arc<Observations>,
+    /// Weight of each observable's squared residuals in the running sum, relative to those of
+    /// A/A0 (profiles, tracers, front; see [`crate::calibrate::objective`]).
+    pub weights: [f64; 3],
 }
 
 impl Job {
@@ -41,8 +47,27 @@ impl Job {
     /// the current curve).
     pub fn key(&self) -> String {
         let version = env!("CARGO_PKG_VERSION");
-        simulate::fingerprint(&(version, &self.scene, &self.packing_key, &self.times))[..24]
+        if self.observations.is_empty() {
+            return simulate::fingerprint(&(version, &self.scene, &self.packing_key, &self.times))
+                [..24]
+                .to_string();
+        }
+        // what the run measures, not the measured values (see Observations::plan)
+        let plan = self.observations.plan();
+        simulate::fingerprint(&(version, &self.scene, &self.packing_key, &self.times, &plan))[..24]
             .to_string()
+    }
+
+    /// The running sum of a run's simulated values: squared differences of A/A0 plus the
+    /// weighted ones of the other observables.
+    pub fn weighted_sse(&self, simulated: &[f64], observed: &Simulated) -> f64 {
+        let mut sse = self.sse(simulated);
+        for (k, w) in Observable::EXTRA.into_iter().zip(self.weights) {
+            if w != 0.0 {
+                sse += w * self.observations.sse(k, observed.of(k));
+            }
+        }
+        sse
     }
 
     /// Sum of squared differences of `simulated` (a prefix of the sample times) to the
@@ -63,7 +88,12 @@ pub struct RunResult {
     pub key: String,
     /// Simulated A/A0 at the job's times, as far as the run got.
     pub simulated: Vec<f64>,
-    /// Sum of squared differences to the measured values over those times.
+    /// Simulated values of the other observables at their measured points, as far as the
+    /// run got (empty for A(t) alone).
+    #[serde(default, skip_serializing_if = "Simulated::is_empty")]
+    pub observed: Simulated,
+    /// Running sum of squared differences to the measured values (A/A0, plus the weighted
+    /// other observables) over what the run got to.
     pub partial_sse: f64,
     /// True when the run reached the last time.
     pub complete: bool,
@@ -86,7 +116,7 @@ impl RunResult {
     /// it was stored): `None` when it does not settle the job, i.e. when it is neither
     /// complete, nor failed, nor stopped early with a lower bound above the job's threshold.
     pub fn answer(mut self, job: &Job) -> Option<Self> {
-        self.partial_sse = job.sse(&self.simulated);
+        self.partial_sse = job.weighted_sse(&self.simulated, &self.observed);
         let settles = self.complete
             || self.failed.is_some()
             || (self.stopped_early && self.partial_sse > job.stop_above);
@@ -98,19 +128,31 @@ impl RunResult {
 pub fn execute(job: &Job) -> RunResult {
     let wall = Instant::now();
     let mut simulated = Vec::with_capacity(job.times.len());
+    let mut recorder = Recorder::new(&job.observations);
     let mut sse = 0.0;
     let mut stopped = false;
     let mut steps = 0;
     let outcome = (|| -> Result<()> {
         let mut sim = simulate::start(&job.scene, &job.packing)?;
         let mut probe = AreaProbe::new(&job.scene, &sim);
-        let r = simulate::drive(&mut sim, &job.times, |sim, _| {
-            let s = probe.sample(sim);
+        let events = merge_times(&job.times, recorder.events());
+        let mut area_sse = 0.0;
+        let r = simulate::drive(&mut sim, &events, |sim, t| {
             let k = simulated.len();
-            sse += (s.area_ratio - job.measured[k]).powi(2);
-            simulated.push(s.area_ratio);
+            if job.times.get(k).is_some_and(|&a| same_time(a, t)) {
+                let s = probe.sample(sim);
+                area_sse += (s.area_ratio - job.measured[k]).powi(2);
+                simulated.push(s.area_ratio);
+            }
+            if recorder.wants(t) {
+                let mut frame = simulate::frame_of(sim);
+                frame.time = t;
+                recorder.record(t, &frame)?;
+            }
+            // A(t) alone: + 0.0, the sum of A/A0 exactly
+            sse = area_sse + recorder.weighted_sse(job.weights);
             if sse > job.stop_above {
-                stopped = simulated.len() < job.times.len();
+                stopped = simulated.len() < job.times.len() || !recorder.done();
                 return Ok(Flow::Stop);
             }
             Ok(Flow::Continue)
@@ -125,15 +167,32 @@ pub fn execute(job: &Job) -> RunResult {
     };
     RunResult {
         key: job.key(),
-        complete: failed.is_none() && simulated.len() == job.times.len(),
+        complete: failed.is_none() && simulated.len() == job.times.len() && recorder.done(),
         stopped_early: stopped && failed.is_none(),
         simulated,
+        observed: recorder.simulated,
         partial_sse: sse,
         failed,
         wall_seconds: wall.elapsed().as_secs_f64(),
         steps,
         transient,
     }
+}
+
+/// Equality of an event time with a sample time (relative 1e-9).
+fn same_time(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()))
+}
+
+/// The sorted union of two sorted lists of times, equal times once.
+fn merge_times(a: &[f64], b: &[f64]) -> Vec<f64> {
+    if b.is_empty() {
+        return a.to_vec();
+    }
+    let mut t: Vec<f64> = a.iter().chain(b).copied().collect();
+    t.sort_by(f64::total_cmp);
+    t.dedup_by(|x, y| same_time(*x, *y));
+    t
 }
 
 /// Told when each job of a batch starts and ends (progress display, storing results).

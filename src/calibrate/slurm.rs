@@ -17,6 +17,7 @@ use super::runner::{execute, Job, RunObserver, RunResult, Runner, Store};
 use crate::error::{Error, Result};
 use crate::flume::Scene;
 use crate::io;
+use crate::measure::observables::Observations;
 use crate::packing::Packing;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -95,6 +96,12 @@ pub struct JobFile {
     pub measured: Vec<f64>,
     /// Early-stopping threshold on the running sum of squares (`null`: never).
     pub stop_above: Option<f64>,
+    /// The observables beyond A(t) the run measures.
+    #[serde(default)]
+    pub observations: Observations,
+    /// Their weights in the running sum (see [`Job::weights`]).
+    #[serde(default)]
+    pub weights: [f64; 3],
 }
 
 impl JobFile {
@@ -111,6 +118,8 @@ impl JobFile {
             times: job.times.clone(),
             measured: job.measured.clone(),
             stop_above: job.stop_above.is_finite().then_some(job.stop_above),
+            observations: (*job.observations).clone(),
+            weights: job.weights,
         }
     }
 
@@ -127,6 +136,8 @@ impl JobFile {
             times: self.times.clone(),
             measured: self.measured.clone(),
             stop_above: self.stop_above.unwrap_or(f64::INFINITY),
+            observations: Arc::new(self.observations.clone()),
+            weights: self.weights,
         }
     }
 }
@@ -516,6 +527,7 @@ impl Runner for SlurmRunner {
                             let r = RunResult {
                                 key: tracked[i].key.clone(),
                                 simulated: Vec::new(),
+                                observed: Default::default(),
                                 partial_sse: 0.0,
                                 complete: false,
                                 stopped_early: false,
@@ -576,6 +588,7 @@ fn transient(job: &Job, message: String) -> RunResult {
     RunResult {
         key: job.key(),
         simulated: Vec::new(),
+        observed: Default::default(),
         partial_sse: 0.0,
         complete: false,
         stopped_early: false,

@@ -1,5 +1,5 @@
 //! Measurements done alike on simulation and experiment (PHYSICS.md, "Measurements"):
-//! projected area, PTV bulk velocity profiles and tracer trajectories, plus the frame
+//! projected area, PTV bulk velocity profiles, tracer trajectories and the front, plus the frame
 //! snapshot files they are computed from.
 //!
 //! Frame: x downstream along the flume base, y normal to the base, z across the width; the
@@ -8,6 +8,8 @@
 pub mod area;
 pub mod curve;
 pub mod frames;
+pub mod front;
+pub mod observables;
 pub mod overlap;
 pub mod profiles;
 pub mod trajectories;

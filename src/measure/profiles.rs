@@ -9,6 +9,7 @@ use super::frames::{frame_at, ptv_frame_velocities, Frame};
 use super::velocity::{depth_profile, WallFilter};
 use crate::error::{Error, Result};
 use crate::io;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// Which profiles to compute and how.
@@ -176,7 +177,7 @@ pub fn simulated_profiles(run_dir: &Path, settings: &ProfileSettings) -> Result<
 }
 
 /// One point of a measured profile.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MeasuredPoint {
     /// Time (s).
     pub t: f64,
@@ -186,14 +187,22 @@ pub struct MeasuredPoint {
     pub y: f64,
     /// Downstream bulk velocity (m/s).
     pub u: f64,
+    /// Its measurement standard deviation (m/s), when the file gives one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma: Option<f64>,
+    /// Line in its file (0 when not read from one).
+    #[serde(skip)]
+    pub line: usize,
 }
 
 /// The columns of a measured-profiles file.
 pub const MEASURED_COLUMNS: [&str; 4] = ["t", "x", "y", "u"];
 
-/// Parses a measured-profiles CSV (`t,x,y,u`; s, m, m, m/s); rows are kept in file order.
+/// Parses a measured-profiles CSV (`t,x,y,u[,sigma]`; s, m, m, m/s, m/s); rows are kept in
+/// file order.
 pub fn parse_measured_profiles(file: &Path, text: &str) -> Result<Vec<MeasuredPoint>> {
-    let table = io::parse_table(file, text, &MEASURED_COLUMNS, &[])?;
+    let table = io::parse_table(file, text, &MEASURED_COLUMNS, &["sigma"])?;
+    let cs = table.column("sigma");
     let col: Vec<usize> = MEASURED_COLUMNS
         .iter()
         .map(|c| table.column(c).expect("required"))
@@ -213,10 +222,13 @@ pub fn parse_measured_profiles(file: &Path, text: &str) -> Result<Vec<MeasuredPo
             x: v[col[1]],
             y: v[col[2]],
             u: v[col[3]],
+            sigma: cs.map(|c| v[c]),
+            line: *line,
         };
         if p.t < 0.0 {
             return Err(table.error(*line, "t", format!("time {} s must be >= 0", p.t)));
         }
+        super::front::check_sigma(&table, *line, p.sigma, "m/s")?;
         out.push(p);
     }
     Ok(out)
@@ -462,6 +474,8 @@ mod tests {
             x: 0.08,
             y: 0.01,
             u: 0.0,
+            sigma: None,
+            line: 0,
         }];
         let s = ProfileSettings::default().including(&m);
         assert_eq!(s.times, vec![0.1, 0.2, 0.3, 0.15]);

@@ -10,11 +10,12 @@ use super::profiles::interpolate;
 use super::velocity::WallFilter;
 use crate::error::{Error, Result};
 use crate::io;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// One experimental tracer.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Tracer {
     /// Tracer id from the file.
     pub id: u32,
@@ -22,6 +23,13 @@ pub struct Tracer {
     pub start: [f64; 2],
     /// Measured path after the start: (t in s, (x, y) in m), sorted by time.
     pub path: Vec<(f64, [f64; 2])>,
+    /// Measurement standard deviation of a position component (m): the RMS of the `sigma`
+    /// column over the tracer's rows, when the file has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma: Option<f64>,
+    /// Line in its file of each path point (empty when not read from one).
+    #[serde(skip)]
+    pub lines: Vec<usize>,
 }
 
 /// The columns of a tracers file.
@@ -29,7 +37,9 @@ pub const TRACER_COLUMNS: [&str; 4] = ["id", "t", "x", "y"];
 
 /// Parses a tracers CSV (see the module documentation); tracers sorted by id.
 pub fn parse_tracers(file: &Path, text: &str) -> Result<Vec<Tracer>> {
-    let table = io::parse_table(file, text, &TRACER_COLUMNS, &[])?;
+    let table = io::parse_table(file, text, &TRACER_COLUMNS, &["sigma"])?;
+    let cs = table.column("sigma");
+    let mut sigma_sums: BTreeMap<u32, (f64, usize)> = BTreeMap::new();
     let col: Vec<usize> = TRACER_COLUMNS
         .iter()
         .map(|c| table.column(c).expect("required"))
@@ -46,6 +56,12 @@ pub fn parse_tracers(file: &Path, text: &str) -> Result<Vec<Tracer>> {
         let (t, p) = (v[col[1]], [v[col[2]], v[col[3]]]);
         if t < 0.0 {
             return Err(table.error(*line, "t", format!("time {t} s must be >= 0")));
+        }
+        if let Some(c) = cs {
+            super::front::check_sigma(&table, *line, Some(v[c]), "m")?;
+            let e = sigma_sums.entry(id).or_default();
+            e.0 += v[c] * v[c];
+            e.1 += 1;
         }
         let entry = by_id.entry(id).or_insert((*line, None, Vec::new()));
         if t == 0.0 {
@@ -91,7 +107,9 @@ pub fn parse_tracers(file: &Path, text: &str) -> Result<Vec<Tracer>> {
         out.push(Tracer {
             id,
             start,
+            lines: path.iter().map(|r| r.2).collect(),
             path: path.into_iter().map(|(t, p, _)| (t, p)).collect(),
+            sigma: sigma_sums.get(&id).map(|&(sum, n)| (sum / n as f64).sqrt()),
         });
     }
     out.sort_by_key(|t| t.id);
@@ -183,6 +201,20 @@ pub fn follow_tracers(
     }
     finish(&mut tracks, tracers);
     Ok(tracks)
+}
+
+/// The id of the sphere matched to each tracer in `first` (the t = 0 frame, taken from
+/// `file` for error messages): the wall-adjacent sphere nearest to the tracer's start.
+pub fn match_tracers(
+    file: &Path,
+    first: &Frame,
+    tracers: &[Tracer],
+    wall: &WallFilter,
+) -> Result<Vec<u32>> {
+    Ok(start_tracks(file, first, tracers, wall)?
+        .into_iter()
+        .map(|t| t.sphere_id)
+        .collect())
 }
 
 fn start_tracks(
@@ -401,6 +433,8 @@ mod tests {
             id: 0,
             start: [0.1, 0.05],
             path: vec![],
+            sigma: None,
+            lines: vec![],
         }];
         let e =
             follow_in_frames(Path::new("frames"), &[f], &tr, &WallFilter::default()).unwrap_err();

@@ -18,7 +18,7 @@ pub fn ptv_velocity(before: [f64; 3], after: [f64; 3], delta_t: f64) -> [f64; 3]
 }
 
 /// Which spheres the camera sees: those whose centre is near the sidewall plane.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WallFilter {
     /// z of the sidewall plane the camera looks at (m).
     pub wall_z: f64,
