@@ -52,10 +52,7 @@ fn fixture() -> PathBuf {
 fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduces_them() {
     let dir = fixture();
     let config = CalibrationConfig {
-        targets: vec![Target {
-            angle: 19.0,
-            data: dir.join("area_19.csv"),
-        }],
+        targets: vec![Target::area(19.0, dir.join("area_19.csv"))],
         scene: scene(),
         bounds: Bounds {
             f_ss: [0.08, 0.48],

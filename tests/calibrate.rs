@@ -57,10 +57,7 @@ fn config(search: Search, bounds: Bounds) -> CalibrationConfig {
     CalibrationConfig {
         targets: ANGLES
             .iter()
-            .map(|&angle| Target {
-                angle,
-                data: dir.join(format!("area_{angle}.csv")),
-            })
+            .map(|&angle| Target::area(angle, dir.join(format!("area_{angle}.csv"))))
             .collect(),
         scene: scene(),
         bounds,
@@ -142,6 +139,7 @@ impl Runner for Faulty {
             let r = RunResult {
                 key: jobs[k].key(),
                 simulated: vec![],
+                observed: Default::default(),
                 partial_sse: 0.0,
                 complete: false,
                 stopped_early: false,
@@ -277,5 +275,154 @@ fn a_pool_runs_at_most_its_workers_at_once_and_refuses_more_workers_than_cores()
     assert!(
         err.contains("search.workers") && err.contains("cores"),
         "{err}"
+    );
+}
+
+/// The observables of a forward run at TRUTH on the common packing at 19 degrees, measured
+/// from its frames by the file-based tools (`profiles`, `trajectories`, area.csv's front),
+/// written as lab files: (profiles, tracers, front).
+fn forward_observables(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    use flumecal::measure::{follow_tracers, simulated_profiles, ProfileSettings, Tracer};
+    let mut s = scene().with_friction(TRUTH).unwrap();
+    s.angle = 19.0;
+    let pk_path = fixture().join("packings/a19_s1.csv");
+    let pk = packing::read(&pk_path, &s).unwrap();
+    let run = dir.join("forward");
+    let options = simulate::ForwardOptions {
+        until: 0.3,
+        ptv_times: vec![0.1, 0.2],
+        frame_interval: Some(0.05),
+        stop_early: false,
+        ..Default::default()
+    };
+    simulate::run_forward(&s, &pk, &pk_path, &options, &run, true).unwrap();
+    let settings = ProfileSettings {
+        xs: vec![0.06, 0.14],
+        times: vec![0.1, 0.2],
+        ..Default::default()
+    };
+    let rows = simulated_profiles(&run, &settings).unwrap();
+    let mut profiles = String::from("t,x,y,u\n");
+    for r in &rows {
+        profiles += &format!("{},{},{},{}\n", r.t, r.x, r.y, r.u_x);
+    }
+    // two tracers by the wall, followed through the 0.05 s frames
+    let starts: Vec<Tracer> = [[0.05, 0.01], [0.15, 0.03]]
+        .iter()
+        .enumerate()
+        .map(|(i, &start)| Tracer {
+            id: i as u32,
+            start,
+            path: vec![],
+            sigma: None,
+            lines: vec![],
+        })
+        .collect();
+    let tracks = follow_tracers(&run.join("frames"), &starts, &Default::default()).unwrap();
+    let mut tracers = String::from("id,t,x,y\n");
+    for tr in &tracks {
+        assert!(tr.path.len() >= 5, "{tr:?}");
+        for (t, p) in &tr.path {
+            tracers += &format!("{},{},{},{}\n", tr.tracer, t, p[0], p[1]);
+        }
+    }
+    let area = flumecal::io::read_table(
+        &run.join("area.csv"),
+        &["t", "area_ratio", "in_reservoir", "count_ratio", "x_front"],
+        &[],
+    )
+    .unwrap();
+    let mut front = String::from("t,x_front\n");
+    for (_, v) in area.rows.iter().filter(|(_, v)| v[0] > 0.0).step_by(10) {
+        front += &format!("{},{}\n", v[0], v[4]);
+    }
+    let files = (
+        dir.join("profiles.csv"),
+        dir.join("tracers.csv"),
+        dir.join("front.csv"),
+    );
+    std::fs::write(&files.0, profiles).unwrap();
+    std::fs::write(&files.1, tracers).unwrap();
+    std::fs::write(&files.2, front).unwrap();
+    files
+}
+
+#[test]
+fn observables_measured_in_memory_equal_those_of_a_forward_runs_frames() {
+    // Twin on the very packing the "lab" data came from, candidate = TRUTH: every residual
+    // of every observable is exactly 0 when the shortened run measures in memory what
+    // `simulate` + `profiles` + `trajectories` measure from frames (the same state at the
+    // same times; extra stops do not change a run).
+    let dir = fixture().join("observables");
+    std::fs::create_dir_all(&dir).unwrap();
+    let (profiles, tracers, front) = forward_observables(&dir);
+    let fixed = |v: f64| [v, v];
+    let bounds = Bounds {
+        f_ss: fixed(TRUTH[0]),
+        f_sb: fixed(TRUTH[1]),
+        f_sw: fixed(TRUTH[2]),
+    };
+    let mut cfg = config(
+        Search {
+            grid_levels: [1, 1, 1],
+            nelder_mead_iterations: 0,
+            max_evaluations: 2,
+            ..Default::default()
+        },
+        bounds,
+    );
+    cfg.targets = vec![Target {
+        profiles: Some(profiles),
+        tracers: Some(tracers),
+        front: Some(front.clone()),
+        ..Target::area(19.0, fixture().join("area_19.csv"))
+    }];
+    let runner = LocalPool::new(0).unwrap();
+    let r = calibrate(cfg.clone(), &dir.join("calib"), &runner, true).unwrap();
+    let e = &r.evaluations[0];
+    assert_eq!(e.friction, TRUTH);
+    let c = &r.best.contributions;
+    let names: Vec<&str> = c.iter().map(|c| c.observable.name()).collect();
+    assert_eq!(names, ["area", "profiles", "tracers", "front"]);
+    for c in c {
+        assert!(c.points > 0, "{c:?}");
+        assert_eq!(c.rms, 0.0, "{c:?}");
+    }
+    assert_eq!(r.best.objective, 0.0);
+    assert_eq!(r.targets[0].observations.len(), 3);
+
+    // Off the truth (f_ss 0.4) each observable misses, and the contributions add up to the
+    // objective (1e-12 relative).
+    let off = Bounds {
+        f_ss: fixed(0.4),
+        ..bounds
+    };
+    cfg.bounds = off;
+    let r = calibrate(cfg.clone(), &dir.join("off"), &runner, true).unwrap();
+    let sum: f64 = r.best.contributions.iter().map(|c| c.objective).sum();
+    assert!(
+        (sum - r.best.objective).abs() <= 1e-12 * r.best.objective,
+        "{sum} vs {}",
+        r.best.objective
+    );
+    for c in &r.best.contributions {
+        assert!(c.rms > 0.0, "{c:?}");
+    }
+    let text = flumecal::calibrate::summary_text(&r);
+    assert!(
+        text.contains("profiles") && text.contains("RMS/sigma"),
+        "{text}"
+    );
+
+    // A front time past the run's end (the A(t) curve ends at 0.5 s) is named as such.
+    let late = dir.join("late_front.csv");
+    std::fs::write(&late, "t,x_front\n0.2,0.3\n0.6,0.4\n").unwrap();
+    cfg.targets[0].front = Some(late);
+    let e = calibrate(cfg, &dir.join("late"), &runner, true)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("late_front.csv:3") && e.contains("past the run's end"),
+        "{e}"
     );
 }
