@@ -10,6 +10,7 @@
 #                                  packing's side view (20, 50, 80 % of its length and height),
 #                                  their positions every 0.05 s to 0.4 s
 #   PREFIX_front.csv     t,x_front every 0.02 s to 0.4 s
+#   PREFIX_area.csv      t,area_ratio every 0.01 s to 0.4 s, from the same run
 set -euo pipefail
 B=${FLUMECAL:-target/release/flumecal}
 TRUTH=${TRUTH:-0.25,0.2,0.1}
@@ -35,4 +36,6 @@ awk -F, 'NR==1{print "id,t,x,y"; next} { k = $3 / 0.05; if (k - int(k + 0.5) < 1
 # front: area.csv's x_front every 4th sample (20 ms) to 0.4 s
 awk -F, 'NR==1{print "t,x_front"; next} (NR-2)%4==0 && $1 <= 0.4 + 1e-9 {printf "%s,%.5f\n", $1, $5}' \
   "$run/run/area.csv" > "${prefix}_front.csv"
-echo "wrote ${prefix}_profiles.csv ${prefix}_tracers.csv ${prefix}_front.csv"
+awk -F, 'NR==1{print "t,area_ratio"; next} (NR-2)%2==0 && $1 <= 0.4 + 1e-9 {print $1","$2}' \
+  "$run/run/area.csv" > "${prefix}_area.csv"
+echo "wrote ${prefix}_area.csv ${prefix}_profiles.csv ${prefix}_tracers.csv ${prefix}_front.csv"

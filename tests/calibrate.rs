@@ -390,6 +390,9 @@ fn observables_measured_in_memory_equal_those_of_a_forward_runs_frames() {
     }
     assert_eq!(r.best.objective, 0.0);
     assert_eq!(r.targets[0].observations.len(), 3);
+    for plot in ["profiles_a19.svg", "tracers_a19.svg", "best.svg"] {
+        assert!(dir.join("calib").join(plot).exists(), "{plot}");
+    }
 
     // Off the truth (f_ss 0.4) each observable misses, and the contributions add up to the
     // objective (1e-12 relative).

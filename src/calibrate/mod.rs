@@ -1176,6 +1176,9 @@ impl Calibration<'_> {
                 ),
             )?;
         }
+        for t in 0..cfg.targets.len() {
+            self.plot_observables(t, report.best.friction)?;
+        }
         let points: Vec<crate::plot::ObjectivePoint> = report
             .evaluations
             .iter()
@@ -1187,6 +1190,72 @@ impl Calibration<'_> {
             })
             .collect();
         crate::plot::plot_objective(&self.out.join("objective.svg"), &points)
+    }
+}
+
+impl Calibration<'_> {
+    /// `profiles_a{angle}.svg` and `tracers_a{angle}.svg`: the best fit's simulated profiles
+    /// and tracer paths (on the common packing) against the measured ones.
+    fn plot_observables(&self, t: usize, best: [f64; 3]) -> Result<()> {
+        use crate::measure::{ProfileRow, TracerTrack};
+        let obs = &self.prepared.observations[t];
+        let angle = self.prepared.config.targets[t].angle;
+        let Some(run) = self.stored_run(best, 0, t) else {
+            return Ok(());
+        };
+        let title = |what: &str| format!("{angle} deg: {what} at the best fit {}", label(best));
+        if !obs.profiles.is_empty() {
+            let rows: Vec<ProfileRow> = obs
+                .profiles
+                .iter()
+                .zip(&run.observed.profiles)
+                .filter_map(|(p, u)| {
+                    u.map(|u| ProfileRow {
+                        t: p.t,
+                        x: p.x,
+                        y: p.y,
+                        u_x: u,
+                        u_y: 0.0,
+                        area: 0.0,
+                    })
+                })
+                .collect();
+            crate::plot::plot_profiles(
+                &self.out.join(format!("profiles_a{angle}.svg")),
+                &rows,
+                Some(&obs.profiles),
+                &title("velocity profiles (lines simulated, points measured)"),
+            )?;
+        }
+        if !obs.tracers.is_empty() {
+            let mut values = run.observed.tracers.iter();
+            let tracks: Vec<TracerTrack> = obs
+                .tracers
+                .iter()
+                .map(|tr| {
+                    let mut path = vec![(0.0, tr.start)];
+                    for &(time, _) in &tr.path {
+                        if let (Some(Some(x)), Some(Some(y))) = (values.next(), values.next()) {
+                            path.push((time, [*x, *y]));
+                        }
+                    }
+                    TracerTrack {
+                        tracer: tr.id,
+                        sphere_id: 0,
+                        path,
+                        errors: Vec::new(),
+                        skipped: 0,
+                    }
+                })
+                .collect();
+            crate::plot::plot_trajectories(
+                &self.out.join(format!("tracers_a{angle}.svg")),
+                &tracks,
+                Some(&obs.tracers),
+                &title("tracer paths (lines simulated, points measured)"),
+            )?;
+        }
+        Ok(())
     }
 }
 
