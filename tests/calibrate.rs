@@ -429,3 +429,52 @@ fn observables_measured_in_memory_equal_those_of_a_forward_runs_frames() {
         "{e}"
     );
 }
+
+#[test]
+fn an_ensemble_compares_the_mean_of_its_packings_with_the_data() {
+    // The curve was measured on packing 1 at TRUTH, so at TRUTH packing 1 misses by exactly 0
+    // and the mean of packings 1 and 2 misses by half of what packing 2 alone does: the
+    // ensemble's mean square is a quarter of packing 2's (1e-12 relative).
+    let dir = fixture().join("ensemble");
+    let fixed = |v: f64| [v, v];
+    let bounds = Bounds {
+        f_ss: fixed(TRUTH[0]),
+        f_sb: fixed(TRUTH[1]),
+        f_sw: fixed(TRUTH[2]),
+    };
+    let search = Search {
+        grid_levels: [1, 1, 1],
+        nelder_mead_iterations: 0,
+        max_evaluations: 2,
+        ..Default::default()
+    };
+    let mut cfg = config(search, bounds);
+    cfg.targets.truncate(1);
+    let runner = LocalPool::new(0).unwrap();
+    cfg.packing_seeds = vec![2];
+    let alone = calibrate(cfg.clone(), &dir.join("seed2"), &runner, true).unwrap();
+    let ms2 = alone.evaluations[0].per_target[0];
+    assert!(ms2 > 0.0);
+    cfg.packing_seeds = vec![1, 2];
+    cfg.search.ensemble = 2;
+    let r = calibrate(cfg.clone(), &dir.join("pair"), &runner, true).unwrap();
+    let e = &r.evaluations[0];
+    assert_eq!(r.evaluations.len(), 1, "one group: no repeat");
+    assert!(
+        (e.per_target[0] - ms2 / 4.0).abs() <= 1e-12 * ms2,
+        "{} vs {}",
+        e.per_target[0],
+        ms2 / 4.0
+    );
+    assert_eq!(r.dem_runs, 2);
+    assert!(flumecal::calibrate::summary_text(&r).contains("ensemble of 2 packings"));
+    // seeds that do not make whole groups are refused, naming the setting
+    cfg.packing_seeds = vec![1, 2, 3];
+    let err = calibrate(cfg, &dir.join("bad"), &runner, true)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("packing_seeds") && err.contains("groups"),
+        "{err}"
+    );
+}

@@ -171,6 +171,11 @@ pub struct Search {
     /// Bayesian search: stop when the best expected improvement is below this times the
     /// surrogate's noise standard deviation.
     pub ei_tolerance: f64,
+    /// Packings per candidate: the mean of k runs on k packings is compared with the data
+    /// (the packing noise of the simulated side falls by sqrt k, at k times the cost; no
+    /// early stopping). `packing_seeds` then come in groups of k: the first group is every
+    /// candidate's, the others repeat the best.
+    pub ensemble: usize,
 }
 
 /// How the posterior is computed and summarised.
@@ -214,6 +219,7 @@ impl Default for Search {
             initial_points: 0,
             seed: 1,
             ei_tolerance: 0.05,
+            ensemble: 1,
         }
     }
 }
@@ -595,7 +601,21 @@ impl CalibrationConfig {
                 ));
             }
         }
-        if s.max_evaluations < self.packing_seeds.len() {
+        if !(1..=64).contains(&s.ensemble) {
+            return Err(Error::config("search.ensemble", "must be 1 to 64 packings"));
+        }
+        if self.packing_seeds.len() % s.ensemble != 0 {
+            return Err(Error::config(
+                "packing_seeds",
+                format!(
+                    "{} seeds do not make whole groups of search.ensemble = {}: give a multiple of {} (the first group is every candidate's, the others repeat the best)",
+                    self.packing_seeds.len(),
+                    s.ensemble,
+                    s.ensemble
+                ),
+            ));
+        }
+        if s.max_evaluations < self.packing_seeds.len() / s.ensemble {
             return Err(Error::config(
                 "search.max_evaluations",
                 "must leave room for the repeats on every packing seed",

@@ -206,6 +206,10 @@ pub struct Report {
     /// steps of a complete run (reused ones included: they are the calibration's cost).
     #[serde(default)]
     pub run_equivalents: f64,
+    /// DEM runs behind the evaluations: evaluations x targets x `search.ensemble` (reused
+    /// ones included).
+    #[serde(default)]
+    pub dem_runs: usize,
     /// The posterior of the friction (uniform prior on the bounds, likelihood of the
     /// residuals on a surrogate); absent when too few runs finished.
     #[serde(default)]
@@ -397,8 +401,8 @@ pub fn calibrate_with(
             (grid_points
                 + 4
                 + s.nelder_mead_iterations as usize * s.nelder_mead_starts
-                + prepared.config.packing_seeds.len())
-            .min(s.max_evaluations)
+                + prepared.config.packing_seeds.len() / s.ensemble)
+                .min(s.max_evaluations)
         }
         StrategyKind::Bayes => s.max_evaluations,
     };
@@ -534,7 +538,7 @@ impl Calibration<'_> {
     /// Evaluations left to the search (the repeats on the other packing seeds are reserved).
     fn evaluations_left(&self) -> usize {
         let cfg = &self.prepared.config;
-        let reserved = cfg.packing_seeds.len() - 1;
+        let reserved = self.groups() - 1;
         cfg.search
             .max_evaluations
             .saturating_sub(reserved + self.evaluations.len())
@@ -552,21 +556,35 @@ impl Calibration<'_> {
             })
     }
 
-    /// Evaluates friction sets on packing seed `seed_index`, stopping runs whose objective
-    /// exceeds `stop_above`.
+    /// Packing groups: `packing_seeds` in consecutive groups of `search.ensemble`; the first
+    /// is every candidate's, the others repeat the best.
+    fn groups(&self) -> usize {
+        let cfg = &self.prepared.config;
+        cfg.packing_seeds.len() / cfg.search.ensemble
+    }
+
+    /// The seed indices of packing group `group`.
+    fn members(&self, group: usize) -> std::ops::Range<usize> {
+        let k = self.prepared.config.search.ensemble;
+        group * k..(group + 1) * k
+    }
+
+    /// Evaluates friction sets on packing group `group`, stopping runs whose objective
+    /// exceeds `stop_above` (with one packing per group: an ensemble's mean cannot be
+    /// bounded by its runs' partial sums).
     fn evaluate_on(
         &mut self,
         frictions: &[[f64; 3]],
-        seed_index: usize,
+        group: usize,
         stop_above: f64,
         stage: Stage,
     ) -> Result<Vec<Evaluation>> {
         if self.listener.cancelled() {
             return Err(Error::Interrupted);
         }
+        let seed = self.prepared.config.packing_seeds[self.members(group).start];
         // a point Nelder-Mead revisits is answered by its earlier record, not counted again
         if let [f] = frictions {
-            let seed = self.prepared.config.packing_seeds[seed_index];
             if let Some(e) = self
                 .evaluations
                 .iter()
@@ -576,27 +594,26 @@ impl Calibration<'_> {
             }
         }
         let cfg = &self.prepared.config;
+        let early = cfg.search.early_stopping && cfg.search.ensemble == 1;
         let mut jobs = Vec::new();
         let mut labels = Vec::new();
         for f in frictions {
             for (t, target) in cfg.targets.iter().enumerate() {
                 let n = self.prepared.curves[t].times.len() as f64;
-                jobs.push(self.job(
-                    *f,
-                    seed_index,
-                    t,
-                    if cfg.search.early_stopping {
-                        stop_above * n
-                    } else {
-                        f64::INFINITY
-                    },
-                ));
-                labels.push(format!(
-                    "{} at {} deg, seed {}",
-                    label(*f),
-                    target.angle,
-                    cfg.packing_seeds[seed_index]
-                ));
+                for k in self.members(group) {
+                    jobs.push(self.job(
+                        *f,
+                        k,
+                        t,
+                        if early { stop_above * n } else { f64::INFINITY },
+                    ));
+                    labels.push(format!(
+                        "{} at {} deg, seed {}",
+                        label(*f),
+                        target.angle,
+                        cfg.packing_seeds[k]
+                    ));
+                }
             }
         }
         let stored: Vec<Option<RunResult>> = jobs
@@ -627,8 +644,8 @@ impl Calibration<'_> {
             results[k] = Some((r, false));
         }
         let n_targets = cfg.targets.len();
+        let ensemble = cfg.search.ensemble;
         let penalty = cfg.search.failure_penalty;
-        let seed = cfg.packing_seeds[seed_index];
         let mut out = Vec::new();
         for (fi, f) in frictions.iter().enumerate() {
             let mut e = Evaluation {
@@ -647,27 +664,38 @@ impl Calibration<'_> {
                 errors: Vec::new(),
             };
             for t in 0..n_targets {
-                let (r, reused) = results[fi * n_targets + t]
-                    .as_ref()
-                    .expect("every job has a result");
-                let n = self.prepared.curves[t].times.len() as f64;
-                let (ms, per_observable) = if r.failed.is_some() {
-                    (penalty, [penalty; 4])
-                } else {
-                    (r.partial_sse / n, self.mean_squares(t, r))
+                let first = (fi * n_targets + t) * ensemble;
+                let members: Vec<&(RunResult, bool)> = results[first..first + ensemble]
+                    .iter()
+                    .map(|r| r.as_ref().expect("every job has a result"))
+                    .collect();
+                let failed = members.iter().any(|(r, _)| r.failed.is_some());
+                let (ms, per_observable) = match members.as_slice() {
+                    _ if failed => (penalty, [penalty; 4]),
+                    [(r, _)] => (
+                        r.partial_sse / self.prepared.curves[t].times.len() as f64,
+                        self.mean_squares(t, r),
+                    ),
+                    _ => {
+                        let runs: Vec<&RunResult> = members.iter().map(|m| &m.0).collect();
+                        let mean = ensemble_mean(&runs);
+                        (self.objective_of(t, &mean), self.mean_squares(t, &mean))
+                    }
                 };
                 e.per_target.push(ms);
                 e.per_observable.push(per_observable);
-                e.failed |= r.failed.is_some();
-                e.stopped_early |= r.stopped_early;
-                e.reused &= *reused;
-                e.wall_seconds += r.wall_seconds;
-                e.steps += r.steps;
-                if let Some(m) = &r.failed {
-                    e.errors.push(m.clone());
-                }
-                if r.complete {
-                    self.steps_per_target[t] = self.steps_per_target[t].max(r.steps);
+                e.failed |= failed;
+                for (r, reused) in members {
+                    e.stopped_early |= r.stopped_early;
+                    e.reused &= *reused;
+                    e.wall_seconds += r.wall_seconds;
+                    e.steps += r.steps;
+                    if let Some(m) = &r.failed {
+                        e.errors.push(m.clone());
+                    }
+                    if r.complete {
+                        self.steps_per_target[t] = self.steps_per_target[t].max(r.steps);
+                    }
                 }
             }
             e.objective = e.per_target.iter().sum();
@@ -732,10 +760,17 @@ impl Calibration<'_> {
             what: "every candidate failed".into(),
             advice: "check the scene (time step, contact constants) with `flumecal simulate` on one candidate".into(),
         })?;
-        let seeds = self.prepared.config.packing_seeds.clone();
+        let cfg = &self.prepared.config;
+        // the first seed of each group
+        let seeds: Vec<u64> = cfg
+            .packing_seeds
+            .iter()
+            .step_by(cfg.search.ensemble)
+            .copied()
+            .collect();
         let mut objectives = vec![best.objective];
-        for k in 1..seeds.len() {
-            let e = self.evaluate_on(&[best.friction], k, f64::INFINITY, Stage::Repeat)?;
+        for g in 1..self.groups() {
+            let e = self.evaluate_on(&[best.friction], g, f64::INFINITY, Stage::Repeat)?;
             objectives.push(e[0].objective);
         }
         let n = objectives.len() as f64;
@@ -802,15 +837,30 @@ impl Calibration<'_> {
         self.store.get(&job.key()).filter(|r| r.complete)
     }
 
+    /// What packing group `g` gave for friction `f` and target `t`: its one run, or the mean
+    /// of its ensemble, when every run is stored complete.
+    fn stored_group(&self, f: [f64; 3], g: usize, t: usize) -> Option<RunResult> {
+        let runs: Vec<RunResult> = self
+            .members(g)
+            .map(|k| self.stored_run(f, k, t))
+            .collect::<Option<_>>()?;
+        match runs.as_slice() {
+            [one] => Some(one.clone()),
+            _ => Some(ensemble_mean(&runs.iter().collect::<Vec<_>>())),
+        }
+    }
+
+    /// The objective of target `t` (A/A0 mean-square units) for a run's simulated values.
+    fn objective_of(&self, t: usize, r: &RunResult) -> f64 {
+        let job = self.job([0.0; 3], 0, t, f64::INFINITY);
+        job.weighted_sse(&r.simulated, &r.observed) / job.times.len() as f64
+    }
+
     /// The simulated values of observable `kind` of friction `f` on packing seed index `k`
     /// for target `t` (A/A0 at the curve's times for [`Observable::Area`]), when a complete
     /// run of it is stored.
     fn stored_values(&self, f: [f64; 3], k: usize, t: usize, kind: Observable) -> Option<Vec<f64>> {
-        let r = self.stored_run(f, k, t)?;
-        match kind {
-            Observable::Area => Some(r.simulated),
-            _ => r.observed.of(kind).iter().copied().collect(),
-        }
+        values_of(&self.stored_run(f, k, t)?, kind)
     }
 
     /// The noise model of each target's observables, with the target's index and the
@@ -821,11 +871,14 @@ impl Calibration<'_> {
         best: &Evaluation,
     ) -> Option<Vec<(usize, usize, posterior::NoiseModel)>> {
         let cfg = &self.prepared.config;
+        let ensemble = cfg.search.ensemble;
+        // friction sets run on several packings: the repeats of the best, and with an
+        // ensemble every candidate
         let mut repeated: Vec<[f64; 3]> = Vec::new();
         for e in self
             .evaluations
             .iter()
-            .filter(|e| e.stage == Stage::Repeat && !e.failed)
+            .filter(|e| !e.failed && !e.stopped_early && (e.stage == Stage::Repeat || ensemble > 1))
         {
             if !repeated.contains(&e.friction) {
                 repeated.push(e.friction);
@@ -834,7 +887,7 @@ impl Calibration<'_> {
         let mut models = Vec::new();
         for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
             let obs = &self.prepared.observations[t];
-            let best_run = self.stored_run(best.friction, 0, t)?;
+            let best_run = self.stored_group(best.friction, 0, t)?;
             for (slot, kind) in objective::ALL.into_iter().enumerate() {
                 let measured: Vec<f64> = match kind {
                     Observable::Area => curve.ratios.clone(),
@@ -884,6 +937,7 @@ impl Calibration<'_> {
                     // the file's own sigma column, else the configured one
                     self.prepared.sigmas[t][slot],
                     (packing_sigma, count),
+                    ensemble,
                     &residuals,
                 );
                 model.observable = kind;
@@ -1100,6 +1154,7 @@ impl Calibration<'_> {
             history,
             wall_seconds,
             run_equivalents: self.run_equivalents(),
+            dem_runs: self.evaluations.len() * cfg.targets.len() * cfg.search.ensemble,
             posterior: posterior.as_ref().map(|p| p.0.clone()),
             search_log,
         };
@@ -1136,8 +1191,13 @@ impl Calibration<'_> {
     fn plots(&self, report: &Report) -> Result<()> {
         let cfg = &self.prepared.config;
         for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
-            let curves: Vec<Vec<f64>> = (0..cfg.packing_seeds.len())
-                .filter_map(|k| self.stored_values(report.best.friction, k, t, Observable::Area))
+            let curves: Vec<Vec<f64>> = (0..self.groups())
+                .filter_map(|g| {
+                    values_of(
+                        &self.stored_group(report.best.friction, g, t)?,
+                        Observable::Area,
+                    )
+                })
                 .collect();
             let Some(first) = curves.first() else {
                 continue;
@@ -1200,7 +1260,7 @@ impl Calibration<'_> {
         use crate::measure::{ProfileRow, TracerTrack};
         let obs = &self.prepared.observations[t];
         let angle = self.prepared.config.targets[t].angle;
-        let Some(run) = self.stored_run(best, 0, t) else {
+        let Some(run) = self.stored_group(best, 0, t) else {
             return Ok(());
         };
         let title = |what: &str| format!("{angle} deg: {what} at the best fit {}", label(best));
@@ -1256,6 +1316,48 @@ impl Calibration<'_> {
             )?;
         }
         Ok(())
+    }
+}
+
+/// The simulated values of `kind` in run `r` (A/A0 for [`Observable::Area`]); `None` when
+/// some value is missing.
+fn values_of(r: &RunResult, kind: Observable) -> Option<Vec<f64>> {
+    match kind {
+        Observable::Area => Some(r.simulated.clone()),
+        _ => r.observed.of(kind).iter().copied().collect(),
+    }
+}
+
+/// The mean of complete runs' simulated values, value by value, as one run.
+fn ensemble_mean(runs: &[&RunResult]) -> RunResult {
+    let m = runs.len() as f64;
+    let mean = |pick: &dyn Fn(&RunResult) -> &[f64]| -> Vec<f64> {
+        let n = runs.iter().map(|r| pick(r).len()).min().unwrap_or(0);
+        (0..n)
+            .map(|i| runs.iter().map(|r| pick(r)[i]).sum::<f64>() / m)
+            .collect()
+    };
+    let mean_opt = |pick: &dyn Fn(&RunResult) -> &[Option<f64>]| -> Vec<Option<f64>> {
+        let n = runs.iter().map(|r| pick(r).len()).min().unwrap_or(0);
+        (0..n)
+            .map(|i| {
+                let v: Option<Vec<f64>> = runs.iter().map(|r| pick(r)[i]).collect();
+                v.map(|v| v.iter().sum::<f64>() / m)
+            })
+            .collect()
+    };
+    let first = runs[0];
+    RunResult {
+        simulated: mean(&|r| &r.simulated),
+        observed: crate::measure::observables::Simulated {
+            profiles: mean_opt(&|r| &r.observed.profiles),
+            tracers: mean_opt(&|r| &r.observed.tracers),
+            front: mean_opt(&|r| &r.observed.front),
+        },
+        complete: runs.iter().all(|r| r.complete),
+        wall_seconds: runs.iter().map(|r| r.wall_seconds).sum(),
+        steps: runs.iter().map(|r| r.steps).sum(),
+        ..first.clone()
     }
 }
 
@@ -1342,6 +1444,12 @@ pub fn summary_text(r: &Report) -> String {
     }
     if let Some(log) = &r.search_log {
         s += &format!("search ended: {}\n", log.stopped_by);
+    }
+    if r.config.search.ensemble > 1 {
+        s += &format!(
+            "ensemble of {} packings per candidate: {} DEM runs\n",
+            r.config.search.ensemble, r.dem_runs
+        );
     }
     s += &format!(
         "{} evaluations, {:.1} run-equivalents ({} reused, {} stopped early saving about {} steps) in {:.1} s\n",

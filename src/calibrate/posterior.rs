@@ -229,8 +229,8 @@ pub struct NoiseModel {
     pub packing_sigma: f64,
     /// Friction sets that estimated `packing_sigma`.
     pub packing_repeats: usize,
-    /// sqrt(measurement^2 + 2 packing^2): the measured curve is one realisation and the
-    /// simulation on one packing another.
+    /// sqrt(measurement^2 + (1 + 1/k) packing^2): the measured curve is one realisation and
+    /// the simulation, the mean of an ensemble of k packings, another.
     pub predicted_sigma: f64,
     /// RMS of the best fit's residuals.
     pub best_rms: f64,
@@ -245,15 +245,18 @@ pub struct NoiseModel {
 
 impl NoiseModel {
     /// The model of a target with `points` measured values, measurement sigma, packing sigma
-    /// (with the number of repeats that estimated it), and the best fit's residuals.
+    /// (with the number of repeats that estimated it), the ensemble size k of a simulated
+    /// value, and the best fit's residuals.
     pub fn new(
         angle: f64,
         measurement_sigma: f64,
         (packing_sigma, packing_repeats): (f64, usize),
+        ensemble: usize,
         best_residuals: &[f64],
     ) -> Self {
         let n = best_residuals.len();
-        let predicted = (measurement_sigma.powi(2) + 2.0 * packing_sigma.powi(2)).sqrt();
+        let share = 1.0 + 1.0 / ensemble.max(1) as f64;
+        let predicted = (measurement_sigma.powi(2) + share * packing_sigma.powi(2)).sqrt();
         let ss: f64 = best_residuals.iter().map(|r| r * r).sum();
         let best_rms = (ss / n.max(1) as f64).sqrt();
         let lag: f64 = best_residuals.windows(2).map(|w| w[0] * w[1]).sum();

@@ -260,12 +260,25 @@ impl Observations {
             .sum()
     }
 
-    /// Simulated minus measured of `kind` where known, in order.
+    /// Simulated minus measured of `kind` where known, in the order in which neighbours are
+    /// correlated (what the likelihood's autocorrelation reads): file order for profiles
+    /// and the front; for each tracer its x path, then its y path.
     pub fn residuals(&self, kind: Observable, simulated: &[Option<f64>]) -> Vec<f64> {
-        self.measured(kind)
-            .iter()
-            .zip(simulated)
-            .filter_map(|((_, m), s)| s.map(|s| s - m))
+        let measured = self.measured(kind);
+        let mut order: Vec<usize> = (0..measured.len()).collect();
+        if kind == Observable::Tracers {
+            order.clear();
+            let mut offset = 0;
+            for tr in &self.tracers {
+                let n = tr.path.len();
+                order.extend((0..n).map(|i| offset + 2 * i));
+                order.extend((0..n).map(|i| offset + 2 * i + 1));
+                offset += 2 * n;
+            }
+        }
+        order
+            .into_iter()
+            .filter_map(|i| Some(simulated.get(i).copied()?? - measured[i].1))
             .collect()
     }
 }
@@ -521,6 +534,9 @@ mod tests {
         assert!((u[1].unwrap() - 0.48).abs() < 1e-9, "{u:?}");
         // no material at 20 D: no flow
         assert_eq!(u[2], Some(0.0));
+        // tracer residuals come x path then y path: here (x, y) of the one point
+        let tr = obs.residuals(Observable::Tracers, &[Some(1.0), Some(2.0)]);
+        assert_eq!(tr, vec![1.0 - 3.5 * D, 2.0 - 0.5 * D - 0.002]);
         let r = obs.residuals(Observable::Profiles, u);
         assert!((r[0] + 0.05).abs() < 1e-9 && (r[1] + 0.05).abs() < 1e-9);
         // the tracer's sphere: layer 0, column 3, which moves 10 * D/2 * 0.1 m by t = 0.1 s
