@@ -175,21 +175,50 @@ pub fn packing_angle_warning(packing_path: &Path, scene: &Scene) -> Option<Strin
     })
 }
 
+/// What `flumecal simulate` is asked to do.
+#[derive(Debug, Clone, Copy)]
+pub struct SimulateRequest<'a> {
+    /// The scene, friction included.
+    pub scene: &'a Scene,
+    /// The packing file.
+    pub packing_path: &'a Path,
+    /// Where the friction came from, in words (printed and recorded in summary.json).
+    pub friction_source: &'a str,
+    /// Times, intervals, what to write.
+    pub options: &'a ForwardOptions,
+    /// The run folder.
+    pub out: &'a Path,
+    /// A measured curve to plot against.
+    pub data: Option<&'a Path>,
+    /// No progress bar.
+    pub quiet: bool,
+    /// Clear a run folder that holds another run.
+    pub force: bool,
+}
+
 /// `flumecal simulate`: a forward run into `out`, with an A(t)/A0 plot (against `data` if given).
-pub fn simulate(
-    scene: &Scene,
-    packing_path: &Path,
-    options: &ForwardOptions,
-    out: &Path,
-    data: Option<&Path>,
-    quiet: bool,
-    force: bool,
-) -> Result<Summary> {
+pub fn simulate(request: &SimulateRequest) -> Result<Summary> {
+    let SimulateRequest {
+        scene,
+        packing_path,
+        friction_source,
+        options,
+        out,
+        data,
+        quiet,
+        force,
+    } = *request;
     let measured = data.map(curve::read_area_curve).transpose()?;
     let packing = packing::read(packing_path, scene)?;
     packing.check_count(packing_path, scene)?;
     simulate::check_run_folder(out, scene, packing_path, options, force)?;
-    let result = simulate::run_forward(scene, &packing, packing_path, options, out, quiet);
+    let inputs = simulate::RunInputs {
+        scene,
+        packing: &packing,
+        packing_path,
+        friction_source,
+    };
+    let result = simulate::run_forward(&inputs, options, out, quiet);
     // the plot is drawn from what was written, also after a failure
     let area = read_area_samples(&out.join("area.csv"))?;
     let measured_points = measured.as_ref().map(|c| c.points());

@@ -272,26 +272,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let source = match (&report, &friction) {
                 (Some(r), _) => format!("the best of {}", r.display()),
                 (None, Some(_)) => "--friction".to_string(),
-                (None, None) => {
-                    "the scene's defaults: give --friction or --report to choose".to_string()
-                }
+                (None, None) => "the scene's defaults".to_string(),
+            };
+            let advice = if report.is_none() && friction.is_none() {
+                ": give --friction or --report to choose"
+            } else {
+                ""
             };
             eprintln!(
-                "friction: f_ss = {}, f_sb = {}, f_sw = {} ({source})",
+                "friction: f_ss = {}, f_sb = {}, f_sw = {} ({source}{advice})",
                 f[0], f[1], f[2]
             );
             if let Some(w) = commands::packing_angle_warning(&packing, &scene) {
                 eprintln!("warning: {w}");
             }
-            let s = commands::simulate(
-                &scene,
-                &packing,
-                &options,
-                &out,
-                data.as_deref(),
+            let s = commands::simulate(&commands::SimulateRequest {
+                scene: &scene,
+                packing_path: &packing,
+                friction_source: &source,
+                options: &options,
+                out: &out,
+                data: data.as_deref(),
                 quiet,
                 force,
-            )?;
+            })?;
             println!(
                 "{}: t = {:.3} s, {} steps, {:.1} s wall, {:.3e} particle-steps/s, A/A0 = {:.4}, stopped: {}",
                 out.display(),

@@ -285,6 +285,10 @@ pub struct Summary {
     pub scene: Scene,
     /// The packing file.
     pub packing: PathBuf,
+    /// Where the friction came from: `--friction`, a calibration report, or the scene's
+    /// defaults.
+    #[serde(default)]
+    pub friction_source: String,
     /// Options.
     pub options: ForwardOptions,
     /// Derived contact constants per pair kind.
@@ -465,17 +469,34 @@ fn is_at(t: f64, target: f64, half: f64) -> bool {
     (t - target).abs() <= half
 }
 
+/// What a forward run starts from.
+#[derive(Debug, Clone, Copy)]
+pub struct RunInputs<'a> {
+    /// The scene, friction included.
+    pub scene: &'a Scene,
+    /// The packing.
+    pub packing: &'a Packing,
+    /// The packing's file (recorded in the summary).
+    pub packing_path: &'a Path,
+    /// Where the friction came from, in words (recorded in the summary).
+    pub friction_source: &'a str,
+}
+
 /// Runs the avalanche of `scene` from `packing` and writes `area.csv`, frames, VTK snapshots,
 /// `summary.json` and checkpoints into `out`; resumes from a checkpoint of the same inputs.
 /// On failure it still writes what it had, then returns the error.
 pub fn run_forward(
-    scene: &Scene,
-    packing: &Packing,
-    packing_path: &Path,
+    inputs: &RunInputs,
     options: &ForwardOptions,
     out: &Path,
     quiet: bool,
 ) -> Result<Summary> {
+    let RunInputs {
+        scene,
+        packing,
+        packing_path,
+        friction_source,
+    } = *inputs;
     options.validate()?;
     let _lock = io::DirLock::acquire(out)?;
     // the version is part of it: another engine may sum in another order, and a resumed run
@@ -591,6 +612,7 @@ pub fn run_forward(
         version: env!("CARGO_PKG_VERSION").to_string(),
         scene: scene.clone(),
         packing: packing_path.to_path_buf(),
+        friction_source: friction_source.to_string(),
         options: options.clone(),
         contact: sim.contact,
         time_step: sim.settings.time_step,

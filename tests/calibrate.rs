@@ -295,7 +295,13 @@ fn forward_observables(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
         stop_early: false,
         ..Default::default()
     };
-    simulate::run_forward(&s, &pk, &pk_path, &options, &run, true).unwrap();
+    let inputs = simulate::RunInputs {
+        scene: &s,
+        packing: &pk,
+        packing_path: &pk_path,
+        friction_source: "--friction",
+    };
+    simulate::run_forward(&inputs, &options, &run, true).unwrap();
     let settings = ProfileSettings {
         xs: vec![0.06, 0.14],
         times: vec![0.1, 0.2],

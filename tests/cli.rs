@@ -649,6 +649,10 @@ fn an_output_folder_holds_one_run_and_force_clears_it() {
     // it says which friction it used, and why it stopped, in words
     assert!(stderr(&o).contains("friction: f_ss = 0.3, f_sb = 0.2, f_sw = 0.1 (--friction)"));
     assert!(String::from_utf8_lossy(&o.stdout).contains("stopped: reached --until"));
+    // and summary.json records where the friction came from
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["friction_source"], "--friction");
     let csv_files = |d: &Path| std::fs::read_dir(d).map_or(0, |d| d.count());
     let frames = csv_files(&out.join("frames"));
     // the same run again (a resume or a repeat) is welcome

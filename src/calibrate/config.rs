@@ -426,7 +426,7 @@ impl CalibrationConfig {
                         format!("profile time {} s is before Delta_T/2 = {h} s: its PTV pair would start before the gate opened", p.t),
                     ));
                 }
-                if !(p.y >= 0.0) {
+                if p.y < 0.0 {
                     return Err(Error::input(
                         f,
                         p.line,

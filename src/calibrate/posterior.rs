@@ -581,12 +581,23 @@ mod tests {
     #[test]
     fn noise_model_counts_correlated_residuals_as_fewer() {
         let white = [0.01, -0.01, 0.01, -0.01, 0.01, -0.01];
-        let m = NoiseModel::new(19.0, 0.0, (0.0, 0), &white);
+        let m = NoiseModel::new(19.0, 0.0, (0.0, 0), 1, &white);
         assert_eq!(m.effective_points, 6.0);
         let late: Vec<f64> = (0..50).map(|i| 0.01 * (i as f64 / 50.0)).collect();
-        let m = NoiseModel::new(19.0, 0.0, (0.0, 0), &late);
+        let m = NoiseModel::new(19.0, 0.0, (0.0, 0), 1, &late);
         assert!(m.autocorrelation > 0.9 && m.effective_points < 3.0, "{m:?}");
         // sigma never below the best fit's RMS
         assert!(m.sigma >= m.best_rms);
+    }
+
+    #[test]
+    fn an_ensemble_keeps_the_datas_packing_noise_and_divides_its_own() {
+        // measurement 0.003, packing 0.004: one packing sqrt(9 + 2 * 16) = sqrt(41) (x 1e-3),
+        // the mean of 4 packings sqrt(9 + 1.25 * 16) = sqrt(29)
+        let r = [0.0; 4];
+        let one = NoiseModel::new(19.0, 0.003, (0.004, 1), 1, &r);
+        let four = NoiseModel::new(19.0, 0.003, (0.004, 1), 4, &r);
+        assert!((one.predicted_sigma - 41f64.sqrt() * 1e-3).abs() < 1e-15);
+        assert!((four.predicted_sigma - 29f64.sqrt() * 1e-3).abs() < 1e-15);
     }
 }

@@ -756,6 +756,7 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
         return fail(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
     }
     let data = report.targets[t].data.clone();
+    let calibration = status.id.clone();
     std::thread::spawn(move || {
         let options = crate::simulate::ForwardOptions {
             until,
@@ -764,7 +765,18 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
             ..Default::default()
         };
         let measured = data.exists().then_some(data.as_path());
-        match crate::commands::simulate(&scene, &packing, &options, &out, measured, true, true) {
+        let source = format!("the best of calibration {calibration}");
+        let request = crate::commands::SimulateRequest {
+            scene: &scene,
+            packing_path: &packing,
+            friction_source: &source,
+            options: &options,
+            out: &out,
+            data: measured,
+            quiet: true,
+            force: true,
+        };
+        match crate::commands::simulate(&request) {
             Ok(summary) => {
                 record.state = "done".into();
                 record.final_area_ratio = summary.final_area_ratio;
