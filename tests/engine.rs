@@ -706,3 +706,131 @@ fn steps_one_at_a_time_equal_a_run_of_them() {
     );
     assert_eq!(run.particles, stepped.particles);
 }
+
+/// What [`tangential_oscillation`] measured against the analytic answers.
+struct Oscillation {
+    /// Mean period between upward zero crossings of u (s).
+    period: f64,
+    /// 2 pi / sqrt(w^2 - gamma^2) with the scheme's gamma (s).
+    analytic_period: f64,
+    /// Decay rate of u's peaks (1/s).
+    decay: f64,
+    /// gamma of the contact law alone, c_t (1/m + r^2/I) / 2 (1/s).
+    physical_decay: f64,
+    /// gamma of the scheme: the dashpot plus the spring's increment taken with the predicted
+    /// end-of-step velocity, which acts as a dashpot k_t dt / 2 (1/s).
+    scheme_decay: f64,
+}
+
+/// A sphere resting on a horizontal base under gravity, kicked tangentially: the contact
+/// point's velocity u = v_x + r w_z (r = R - overlap/2, the lever arm) oscillates like
+/// u'' = -w^2 u - 2 gamma u' with w^2 = k_t (1/m + r^2/I) and gamma = c_t (1/m + r^2/I) / 2
+/// (translation and rotation coupled through the tangential spring; friction high enough that
+/// it sticks). Runs `periods` periods at `steps` steps per period.
+fn tangential_oscillation(model: ContactModel, periods: usize, steps: f64) -> Oscillation {
+    let g = 9.81;
+    let c = ContactTable::derive(
+        &model,
+        &Material::GLASS,
+        &Material::ALUMINIUM,
+        &Material::GLASS,
+        RADIUS,
+        [PairInput {
+            restitution: 0.9,
+            friction: 1.0,
+        }; 3],
+    );
+    let p = *c.get(PairKind::SphereBase);
+    let mut particles = Particles::default();
+    particles.push(0, [0.0, 0.0, 0.0], RADIUS, DENSITY);
+    let mass = 1.0 / particles.inv_mass[0];
+    // at rest on the base: overlap m g / k_n
+    let overlap = mass * g / p.normal_stiffness;
+    particles.position[0] = [0.0, RADIUS - overlap, 0.0];
+    let base = Wall::rectangle(
+        "base",
+        PairKind::SphereBase,
+        Vector3::new(-0.1, 0.0, 0.1),
+        Vector3::new(0.2, 0.0, 0.0),
+        Vector3::new(0.0, 0.0, -0.2),
+    );
+    let k_t = p.tangential_stiffness(mass * g);
+    let arm = RADIUS - 0.5 * overlap;
+    let inertia = 0.4 * mass * RADIUS * RADIUS;
+    let coupling = 1.0 / mass + arm * arm / inertia;
+    let omega = (k_t * coupling).sqrt();
+    let dt = 2.0 * std::f64::consts::PI / omega / steps;
+    let physical_decay = 0.5 * p.tangential_damping * coupling;
+    let scheme_decay = 0.5 * (p.tangential_damping + 0.5 * k_t * dt) * coupling;
+    // a kick whose spring force stays below a tenth of the friction limit f m g
+    let kick = 0.1 * p.friction * mass * g / k_t * omega;
+    particles.velocity[0] = [kick, 0.0, 0.0];
+    let mut sim = Simulation::new(particles, vec![base], c, settings(dt, [0.0, -g, 0.0])).unwrap();
+    let u = |s: &Simulation| s.particles.velocity[0][0] + arm * s.particles.spin[0][2];
+    // upward zero crossings of u (interpolated) and the peak of u in each period
+    let (mut crossings, mut peaks) = (Vec::new(), Vec::new());
+    let (mut last, mut peak) = ((sim.time, u(&sim)), f64::NEG_INFINITY);
+    while crossings.len() <= periods {
+        sim.step().unwrap();
+        let now = (sim.time, u(&sim));
+        peak = peak.max(now.1);
+        if last.1 < 0.0 && now.1 >= 0.0 {
+            crossings.push(crossing(last.0, last.1, now.0, now.1));
+            if crossings.len() > 1 {
+                peaks.push(peak);
+            }
+            peak = f64::NEG_INFINITY;
+        }
+        last = now;
+    }
+    let period = (crossings[periods] - crossings[0]) / periods as f64;
+    Oscillation {
+        period,
+        analytic_period: 2.0 * std::f64::consts::PI
+            / (omega * omega - scheme_decay * scheme_decay).sqrt(),
+        decay: -(peaks[periods - 1] / peaks[0]).ln() / ((periods - 1) as f64 * period),
+        physical_decay,
+        scheme_decay,
+    }
+}
+
+#[test]
+fn a_kicked_sphere_resting_on_the_base_oscillates_at_the_coupled_tangential_frequency() {
+    // The contact law alone conserves the oscillation when c_t = 0. The engine increments the
+    // tangential spring with the predicted end-of-step velocity (the one its dashpots see,
+    // docs/PHYSICS.md "Integration"), v_n + dt a_n rather than the half-step v_n + dt a_n / 2;
+    // for the spring that acts as an extra dashpot k_t dt / 2, a decay of exp(-pi^2 / N) per
+    // period at N steps per period (18 % at the flume's N of about 50). This test pins that
+    // down: the period within 0.5 % of 2 pi / w and the decay rate within 1 % of the scheme's
+    // (c_t + k_t dt / 2) (1/m + r^2/I) / 2, at two step sizes (the numerical part halves with
+    // dt) and with c_t = 0 and 0.5 c_n, for the fixed-ratio and the Mindlin k_t.
+    let fixed = ContactModel {
+        tangential: flumecal::contact::TangentialStiffness::Ratio { ratio: 2.0 / 7.0 },
+        ..Default::default()
+    };
+    for (name, model) in [("fixed ratio", fixed), ("Mindlin", ContactModel::default())] {
+        for ratio in [0.0, 0.5] {
+            let model = ContactModel {
+                tangential_damping_ratio: ratio,
+                ..model
+            };
+            for steps in [100.0, 200.0] {
+                let o = tangential_oscillation(model, 20, steps);
+                let what = format!("{name}, c_t = {ratio} c_n, {steps} steps per period");
+                assert!(
+                    (o.period / o.analytic_period - 1.0).abs() < 0.005,
+                    "{what}: period {:e} s, analytic {:e} s",
+                    o.period,
+                    o.analytic_period
+                );
+                assert!(
+                    (o.decay / o.scheme_decay - 1.0).abs() < 0.01,
+                    "{what}: decay {} 1/s, scheme {} 1/s (contact law alone {} 1/s)",
+                    o.decay,
+                    o.scheme_decay,
+                    o.physical_decay
+                );
+            }
+        }
+    }
+}
