@@ -1,7 +1,8 @@
 //! Profiling driver: the full-size flume from the bundled packing `data/packings/a19_s1.csv`
 //! at 19 degrees (or argument 2: 24 or 29, from `a24_s101.csv`, `a29_s101.csv`), then N steps
 //! (argument 1, default 1000) on the current rayon pool.
-//! Prints the time per pass, the speed and a digest of the final state (equal digests, equal
+//! Prints the time per pass, the speed, the kernel (`avx2`, or `portable` without AVX2 or
+//! with `FLUMECAL_SIMD=portable`) and a digest of the final state (equal digests, equal
 //! states: for checking that a change leaves results bit for bit the same).
 //! For repeatable instruction counts:
 //! `RAYON_NUM_THREADS=1 valgrind --tool=callgrind target/release/examples/profile_step 500`.
@@ -61,5 +62,6 @@ fn main() {
     for v in p.position.iter().chain(&p.velocity).flatten() {
         digest = (digest ^ v.to_bits()).wrapping_mul(0x100_0000_01b3);
     }
+    println!("kernel: {}", flumecal::engine::kernel_bench::kernel_name());
     println!("state digest {digest:016x}");
 }

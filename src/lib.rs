@@ -14,6 +14,9 @@
 //! - [`calibrate`]: the calibration (strategies, surrogate, posterior, local and Slurm runners);
 //! - [`serve`]: the HTTP service and its dashboard.
 #![warn(missing_docs)]
+// Every unsafe operation sits in an unsafe block with a SAFETY comment, also in unsafe fns.
+#![deny(unsafe_op_in_unsafe_fn)]
+#![deny(clippy::undocumented_unsafe_blocks)]
 // Loops over the three friction coefficients or the three axes read best with an index.
 #![allow(clippy::needless_range_loop)]
 

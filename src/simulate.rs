@@ -293,6 +293,10 @@ pub struct Summary {
     pub options: ForwardOptions,
     /// Derived contact constants per pair kind.
     pub contact: crate::contact::ContactTable,
+    /// The engine's kernel: `avx2`, or `portable` (no AVX2, or `FLUMECAL_SIMD=portable`);
+    /// both give the same bits.
+    #[serde(default)]
+    pub kernel: String,
     /// Time step (s).
     pub time_step: f64,
     /// Steps taken.
@@ -615,6 +619,7 @@ pub fn run_forward(
         friction_source: friction_source.to_string(),
         options: options.clone(),
         contact: sim.contact,
+        kernel: crate::engine::kernel_bench::kernel_name().to_string(),
         time_step: sim.settings.time_step,
         steps: sim.steps,
         simulated_time: sim.time,

@@ -709,3 +709,65 @@ fn an_output_folder_holds_one_run_and_force_clears_it() {
     let o = calibrate(&["--max-evaluations", "7", "--force"]);
     assert!(o.status.success(), "{}", stderr(&o));
 }
+
+#[test]
+fn the_portable_kernel_gives_the_same_bits_as_the_avx2_one() {
+    // FLUMECAL_SIMD=portable forces the portable lanes in the pairs, walls and kick; on a
+    // CPU with AVX2 the default run uses the AVX2 ones. The A(t) of a chaotic flow, written
+    // to 17 digits, is a digest of the whole state: it must be the same bytes.
+    let dir = tempfile::tempdir().unwrap();
+    let packing = dir.path().join("p.csv");
+    let o = run(&[
+        "fill",
+        "--scene",
+        "tests/data/small.toml",
+        "--seed",
+        "3",
+        "--out",
+        packing.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let simulate = |name: &str, simd: Option<&str>| {
+        let out = dir.path().join(name);
+        let mut c = Command::new(env!("CARGO_BIN_EXE_flumecal"));
+        c.args([
+            "simulate",
+            "--scene",
+            "tests/data/small.toml",
+            "--packing",
+            packing.to_str().unwrap(),
+            "--friction",
+            "0.3,0.2,0.1",
+            "--until",
+            "0.05",
+            "--no-frames",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        match simd {
+            Some(v) => c.env("FLUMECAL_SIMD", v),
+            None => c.env_remove("FLUMECAL_SIMD"),
+        };
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap())
+                .unwrap();
+        (
+            std::fs::read(out.join("area.csv")).unwrap(),
+            summary["kernel"].as_str().unwrap().to_string(),
+        )
+    };
+    let (default, kernel) = simulate("default", None);
+    let (portable, forced) = simulate("portable", Some("portable"));
+    assert_eq!(forced, "portable");
+    if kernel == "portable" {
+        eprintln!("this CPU has no AVX2: both runs used the portable kernel");
+    }
+    assert!(
+        default == portable,
+        "the {kernel} and portable kernels differ"
+    );
+}

@@ -657,7 +657,8 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn avx_lanes_move_data_as_documented() {
-        if !crate::engine::pairs::simd_available() {
+        if !crate::engine::pairs::cpu_has_avx2() {
+            eprintln!("skipped: this CPU has no AVX2; only the portable lanes ran");
             return;
         }
         // SAFETY: the CPU has AVX2, POPCNT and BMI1.

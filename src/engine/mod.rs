@@ -4,8 +4,11 @@
 //! - [`walls`]: finite rectangular walls;
 //! - [`neighbor`]: cell grid and Verlet pair list with contact history;
 //! - [`forces`]: the contact law for one contact (walls use it directly);
-//! - [`pairs`]: the sphere-sphere pass, blocks of slots and a batched SIMD kernel;
-//! - [`lanes`]: the lane types of that kernel;
+//! - `pairs` (crate-private): the sphere-sphere pass, blocks of slots and a batched SIMD
+//!   kernel;
+//! - `lanes` (crate-private): the lane types of that kernel; the AVX2 ones execute AVX2
+//!   instructions, so only code behind CPU detection (`pairs::simd_available`) makes them;
+//! - [`kernel_bench`]: the kernel's micro-benchmark and which kernel runs here;
 //! - this module: [`Simulation`], which runs the step loop.
 //!
 //! One step is velocity Verlet in three flat passes: (1) half kick and drift of every sphere,
@@ -21,9 +24,10 @@
 //! threads (and on CPUs with or without AVX2).
 
 pub mod forces;
-pub mod lanes;
+pub mod kernel_bench;
+pub(crate) mod lanes;
 pub mod neighbor;
-pub mod pairs;
+pub(crate) mod pairs;
 pub mod state;
 pub mod team;
 pub mod walls;

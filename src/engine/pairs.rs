@@ -145,6 +145,7 @@ impl Layout {
         self.cross_start.last().copied().unwrap_or(0) as usize
     }
 
+    #[cfg(test)]
     /// Number of touch masks (see [`PairSums::masks`]).
     pub fn mask_count(&self) -> usize {
         self.mask_start.last().copied().unwrap_or(0) as usize
@@ -533,18 +534,22 @@ impl<'a> PairPass<'a> {
             // spare lanes repeat the first contact; their results are dropped
             let k: [usize; LANES] =
                 std::array::from_fn(|l| batch[if l < batch.len() { l } else { 0 }] as usize);
-            // SAFETY (this function's, for every unchecked access below): see its contract.
             let pair: [Pair; LANES] =
+                // SAFETY: within the bounds of this function's contract (see its docs).
                 std::array::from_fn(|l| unsafe { *pairs.get_unchecked(k[l]) });
             let i: [usize; LANES] = pair.map(|p| p.i as usize);
             let j: [usize; LANES] = pair.map(|p| p.j as usize);
             let at = |v: &[[f64; 3]], slots: &[usize; LANES]| {
+                // SAFETY: within the bounds of this function's contract (see its docs).
                 V3::<T>::gather(slots.map(|s| unsafe { *v.get_unchecked(s) }))
             };
             let base = self.base;
             let (wi, wj) = (i.map(|s| s - base), j.map(|s| s - base));
+            // SAFETY: within the bounds of this function's contract (see its docs).
             let row = |s: usize| unsafe { self.spheres.as_ptr().add(s - base) };
+            // SAFETY: within the bounds of this function's contract (see its docs).
             let [xi, yi, zi, ri] = unsafe { T::gather_rows(i.map(row)) };
+            // SAFETY: within the bounds of this function's contract (see its docs).
             let [xj, yj, zj, rj] = unsafe { T::gather_rows(j.map(row)) };
             let input = Batch {
                 position_i: V3([xi, yi, zi]),
@@ -564,11 +569,13 @@ impl<'a> PairPass<'a> {
             let shear = result.shear.scatter();
             let hi = lo + BLOCK;
             let sum = |v: &mut [[f64; 3]], slot: usize, op: fn(_, _) -> _, x: [f64; 3]| {
+                // SAFETY: within the bounds of this function's contract (see its docs).
                 let s = unsafe { v.get_unchecked_mut(slot) };
                 *s = op(*s, x);
             };
             for l in 0..batch.len() {
                 let (k, i, j) = (k[l], i[l] - lo, j[l]);
+                // SAFETY: within the bounds of this function's contract (see its docs).
                 unsafe { *out.shear.get_unchecked_mut(k) = shear[l] };
                 sum(out.force, i, add, force[l]);
                 sum(out.torque, i, add, torque_i[l]);
@@ -662,7 +669,9 @@ unsafe fn scan<T: Lanes>(
         let j: [usize; LANES] = std::array::from_fn(|l| group[l].j as usize);
         // SAFETY: see the function's contract.
         let row = |s: usize| unsafe { spheres.as_ptr().add(s - base) };
+        // SAFETY: within the bounds of this function's contract (see its docs).
         let [xi, yi, zi, ri] = unsafe { T::gather_rows(i.map(row)) };
+        // SAFETY: within the bounds of this function's contract (see its docs).
         let [xj, yj, zj, rj] = unsafe { T::gather_rows(j.map(row)) };
         let d = V3([xj - xi, yj - yi, zj - zi]);
         let reach = ri + rj;
@@ -788,9 +797,21 @@ pub fn gravity_force(gravity: [f64; 3], mass: f64) -> [f64; 3] {
     add(super::state::scale(gravity, mass), [0.0; 3])
 }
 
-/// True when the CPU can run the AVX2 builds of the kernel (compiled for AVX2, POPCNT and
-/// BMI1, which every CPU with AVX2 has: bit counts and trailing zeros in one instruction).
+/// True when the engine runs its AVX2 builds (pairs, walls, kick): the CPU has AVX2,
+/// POPCNT and BMI1 (every CPU with AVX2 has the other two: bit counts and trailing zeros in
+/// one instruction) and the environment does not set `FLUMECAL_SIMD=portable`, which forces
+/// the portable lanes everywhere (the same bits; for checking that, and for profiling).
+/// Read once per process.
 pub(crate) fn simd_available() -> bool {
+    static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *AVAILABLE.get_or_init(|| {
+        let portable = std::env::var("FLUMECAL_SIMD").is_ok_and(|v| v == "portable");
+        !portable && cpu_has_avx2()
+    })
+}
+
+/// True when the CPU has AVX2, POPCNT and BMI1.
+pub(crate) fn cpu_has_avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::is_x86_feature_detected!("avx2")
@@ -1062,7 +1083,9 @@ mod tests {
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2.
             unsafe { check_avx() };
+            return;
         }
+        eprintln!("skipped: this CPU has no AVX2; only the portable lanes ran");
     }
 
     /// 2.75 blocks of spheres in a loose cubic lattice with jitter (three blocks, many cross
@@ -1284,7 +1307,8 @@ mod tests {
 
     #[test]
     fn portable_and_avx_lanes_give_the_same_pass_bit_for_bit() {
-        if !simd_available() {
+        if !cpu_has_avx2() {
+            eprintln!("skipped: this CPU has no AVX2; only the portable lanes ran");
             return;
         }
         let (lattice, nl, layout, p, mass) = lattice_setup();
