@@ -51,8 +51,12 @@ fn temporary(path: &Path) -> Result<PathBuf> {
     let name = path
         .file_name()
         .ok_or_else(|| Error::config("path", format!("{} is not a file path", path.display())))?;
+    // unique per writer: process id and a counter, so that two threads (or two processes)
+    // writing the same path never share a temporary; the last rename wins, whole
+    static WRITER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let writer = WRITER.fetch_add(1, Ordering::Relaxed);
     Ok(dir.join(format!(
-        ".{}.{}.tmp",
+        ".{}.{}-{writer}.tmp",
         name.to_string_lossy(),
         std::process::id()
     )))
@@ -301,6 +305,29 @@ pub fn interrupted() -> bool {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn threads_writing_one_path_each_leave_a_whole_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("shared.txt");
+        std::thread::scope(|s| {
+            for t in 0..8u8 {
+                let path = &path;
+                s.spawn(move || {
+                    let body = vec![b'a' + t; 100_000];
+                    for _ in 0..20 {
+                        write_atomic(path, &body).unwrap();
+                    }
+                });
+            }
+        });
+        let text = std::fs::read(&path).unwrap();
+        assert_eq!(text.len(), 100_000);
+        assert!(text.iter().all(|&b| b == text[0]), "a mixed file");
+        // no temporary left behind
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
     use super::*;
 
     fn parse(text: &str) -> Result<Table> {

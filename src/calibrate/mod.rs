@@ -352,12 +352,24 @@ pub fn calibrate(
 /// Refuses an output folder whose `report.json` is of a calibration with other settings
 /// (naming what differs), unless `force`. The local workers and the runner may differ.
 fn check_out_folder(config: &CalibrationConfig, out: &Path, force: bool) -> Result<()> {
-    let Ok(text) = std::fs::read_to_string(out.join("report.json")) else {
+    let path = out.join("report.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
         return Ok(());
     };
-    let old: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-    let mut old = old["config"].clone();
-    let mut new = serde_json::to_value(config).unwrap_or_default();
+    let old: Report = match serde_json::from_str(&text) {
+        Ok(r) => r,
+        Err(_) if force => return Ok(()),
+        Err(e) => {
+            return Err(Error::input(
+                &path,
+                e.line(),
+                "report",
+                format!("unreadable calibration report ({e}): pass --force to calibrate there anyway and replace it"),
+            ))
+        }
+    };
+    let mut old = serde_json::to_value(&old.config).expect("plain data serialises");
+    let mut new = serde_json::to_value(config).expect("plain data serialises");
     for v in [&mut old, &mut new] {
         if let Some(o) = v.as_object_mut() {
             o.remove("runner");
