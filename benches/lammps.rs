@@ -11,7 +11,12 @@
 //! default 1), FLUMECAL_LAMMPS_SKIN (Verlet skin as a fraction of D; default our
 //! engine's, 0.05; the peer's input uses 0.1, `neighbor 0.0016 bin`), FLUMECAL_INTERLEAVE (a
 //! thread count T: run the scene on one thread and on T side by side in one process, in turns
-//! of 1000 steps, and print both rates and their ratio instead). On more than one thread it
+//! of 1000 steps, and print both rates and their ratio instead), FLUMECAL_LAMMPS_XGT (tangential
+//! dashpot as a fraction of the normal one, LAMMPS's `xgt`; default the input's 0.5),
+//! FLUMECAL_LAMMPS_PERTURB (moves every sphere of the packing by a random displacement of up
+//! to this many metres in each axis, seeded by FLUMECAL_LAMMPS_SEED, default 1; default 0: the
+//! packing as read), for the chaos spread that `benches/lammps_fidelity.sh` puts beside the
+//! difference between the codes. On more than one thread it
 //! also prints the core-to-core round trip of a cache line before and after the run (see
 //! `common`). Run with `cargo bench --bench lammps`.
 
@@ -32,6 +37,7 @@ const KN: f64 = 1.05515e7;
 const GAMMA_PAIR: f64 = 4172.43;
 const GAMMA_WALL: f64 = 2950.354;
 const KT_RATIO: f64 = 2.0 / 7.0;
+/// LAMMPS's default `xgt`, gamma_t / gamma_n (FLUMECAL_LAMMPS_XGT overrides it).
 const GT_RATIO: f64 = 0.5;
 const MU: f64 = 0.3;
 const DT: f64 = 2e-6;
@@ -90,7 +96,7 @@ fn read_data(path: &Path) -> Particles {
 }
 
 /// Constants of one contact kind as LAMMPS gran/hooke/history uses them (effective mass m*).
-fn hooke(kind: PairKind, effective_mass: f64, gamma_n: f64) -> PairParams {
+fn hooke(kind: PairKind, effective_mass: f64, gamma_n: f64, xgt: f64) -> PairParams {
     let c_n = gamma_n * effective_mass;
     let contact_time = oscillator_contact_time(effective_mass, KN, c_n);
     PairParams {
@@ -103,19 +109,40 @@ fn hooke(kind: PairKind, effective_mass: f64, gamma_n: f64) -> PairParams {
         damping_ratio: damping_ratio(effective_mass, KN, c_n),
         mindlin_coefficient: 0.0,
         fixed_tangential_stiffness: KT_RATIO * KN,
-        tangential_damping: GT_RATIO * c_n,
+        tangential_damping: xgt * c_n,
         friction: MU,
     }
 }
 
+/// A number from the environment variable `name`, or `default` when it is not set.
+fn env_number(name: &str, default: f64) -> f64 {
+    match std::env::var(name) {
+        Ok(text) => text
+            .parse()
+            .unwrap_or_else(|_| panic!("{name}: not a number: {text:?}")),
+        Err(_) => default,
+    }
+}
+
 fn scene(dir: &Path, skin_fraction: f64) -> Simulation {
-    let particles = read_data(&dir.join("settled.data"));
+    let mut particles = read_data(&dir.join("settled.data"));
+    let perturb = env_number("FLUMECAL_LAMMPS_PERTURB", 0.0);
+    if perturb > 0.0 {
+        let mut rng =
+            flumecal::rng::SplitMix64::new(env_number("FLUMECAL_LAMMPS_SEED", 1.0) as u64);
+        for x in particles.position.iter_mut() {
+            for c in x.iter_mut() {
+                *c += perturb * (2.0 * rng.uniform() - 1.0);
+            }
+        }
+    }
+    let xgt = env_number("FLUMECAL_LAMMPS_XGT", GT_RATIO);
     let mass = particles.mass(0);
     let contact = ContactTable {
         kinds: [
-            hooke(PairKind::SphereSphere, 0.5 * mass, GAMMA_PAIR),
-            hooke(PairKind::SphereBase, mass, GAMMA_WALL),
-            hooke(PairKind::SphereWall, mass, GAMMA_WALL),
+            hooke(PairKind::SphereSphere, 0.5 * mass, GAMMA_PAIR, xgt),
+            hooke(PairKind::SphereBase, mass, GAMMA_WALL, xgt),
+            hooke(PairKind::SphereWall, mass, GAMMA_WALL, xgt),
         ],
     };
     // LAMMPS walls are infinite planes: make ours comfortably larger than the domain.
@@ -253,7 +280,7 @@ fn main() {
             "lammps scene: {n0} spheres from {}, dt = {DT:e} s, t_end = {t_end} s, skin {skin} D, {threads} thread(s)",
             dir.join("settled.data").display()
         );
-        let mut checkpoints = vec![0.1, 0.2];
+        let mut checkpoints = vec![0.1, 0.2, 0.3, 0.4];
         checkpoints.retain(|&t| t <= t_end + 0.5 * DT);
         // the two-thread figure follows how far apart the host put the two cores
         let trip_before = core_round_trips(threads);
@@ -270,8 +297,9 @@ fn main() {
         let secs = start.elapsed().as_secs_f64();
         let trip_after = core_round_trips(threads);
         let particle_steps = sim.particle_steps;
-        let lammps = [(0.1, 0.926), (0.2, 0.799)];
+        let lammps = [(0.1, 0.926), (0.2, 0.799), (0.4, 0.587)];
         for (t, f) in &fractions {
+            println!("FLUMECAL_LAMMPS_FRACTION t={t:.1} f={f:.4}");
             let peer = lammps.iter().find(|l| (l.0 - t).abs() < 1e-9).map(|l| l.1);
             match peer {
                 Some(p) => println!(

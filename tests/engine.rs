@@ -62,11 +62,12 @@ fn head_on(
     (-speed(&sim) / v_before, end.unwrap() - start.unwrap())
 }
 
-#[test]
-fn head_on_sphere_sphere_restitution_and_duration_within_half_percent() {
+/// Head-on collision of two spheres at 1 m/s with `steps` steps per contact time; returns
+/// (restitution, contact duration, analytic contact time).
+fn sphere_sphere_collision(steps: f64) -> (f64, f64, f64) {
     let c = table(0.9, [0.3; 3]);
     let p = *c.get(PairKind::SphereSphere);
-    let dt = p.contact_time / 50.0;
+    let dt = p.contact_time / steps;
     let mut particles = Particles::default();
     particles.push(0, [0.0, 0.0, 0.0], RADIUS, DENSITY);
     particles.push(1, [2.0 * RADIUS + 1e-4, 0.0, 0.0], RADIUS, DENSITY);
@@ -83,19 +84,15 @@ fn head_on_sphere_sphere_restitution_and_duration_within_half_percent() {
         s.particles.velocity[a][0] - s.particles.velocity[1 - a][0]
     };
     let (e, tau) = head_on(sim, id_gap, rel_speed);
-    assert!((e / 0.9 - 1.0).abs() < 0.005, "restitution {e}");
-    assert!(
-        (tau / p.contact_time - 1.0).abs() < 0.005,
-        "duration {tau} vs {}",
-        p.contact_time
-    );
+    (e, tau, p.contact_time)
 }
 
-#[test]
-fn head_on_sphere_wall_restitution_and_duration_within_half_percent() {
+/// A sphere dropped head-on on the base at 1 m/s with `steps` steps per contact time; returns
+/// (restitution, contact duration, analytic contact time).
+fn sphere_wall_collision(steps: f64) -> (f64, f64, f64) {
     let c = table(0.85, [0.3; 3]);
     let p = *c.get(PairKind::SphereBase);
-    let dt = p.contact_time / 50.0;
+    let dt = p.contact_time / steps;
     let mut particles = Particles::default();
     particles.push(0, [0.05, RADIUS + 1e-4, 0.05], RADIUS, DENSITY);
     particles.velocity[0] = [0.0, -1.0, 0.0];
@@ -112,12 +109,41 @@ fn head_on_sphere_wall_restitution_and_duration_within_half_percent() {
         |s| s.particles.position[0][1] - RADIUS,
         |s| s.particles.velocity[0][1],
     );
-    assert!((e / 0.85 - 1.0).abs() < 0.005, "restitution {e}");
+    (e, tau, p.contact_time)
+}
+
+/// Checks a head-on collision against the linear spring-dashpot's analytic restitution
+/// `target` and contact time: the duration within 0.5 % at 50 steps per contact; the
+/// restitution within 0.6 % there and within 0.3 % at 100 steps. The dashpots see the
+/// half-step velocity (docs/PHYSICS.md "Integration"), which moves the restitution at first
+/// order in dt (0.40 % at 50 steps, 0.20 % at 100 for sphere-sphere); where in a step the
+/// contact begins and ends adds a part that changes sign with dt (sphere-wall: +0.57 %, -0.04 %).
+fn assert_restitution_converges(what: &str, target: f64, collide: impl Fn(f64) -> (f64, f64, f64)) {
+    let (e50, tau50, contact_time) = collide(50.0);
+    let (e100, _, _) = collide(100.0);
+    println!("{what}: restitution {e50} at 50 steps, {e100} at 100 (analytic {target})");
     assert!(
-        (tau / p.contact_time - 1.0).abs() < 0.005,
-        "duration {tau} vs {}",
-        p.contact_time
+        (e50 / target - 1.0).abs() < 0.006,
+        "{what}: restitution {e50} at 50 steps per contact vs {target}"
     );
+    assert!(
+        (e100 / target - 1.0).abs() < 0.003,
+        "{what}: restitution {e100} at 100 steps per contact vs {target}"
+    );
+    assert!(
+        (tau50 / contact_time - 1.0).abs() < 0.005,
+        "{what}: duration {tau50} vs {contact_time}"
+    );
+}
+
+#[test]
+fn head_on_sphere_sphere_restitution_converges_and_duration_within_half_percent() {
+    assert_restitution_converges("sphere-sphere", 0.9, sphere_sphere_collision);
+}
+
+#[test]
+fn head_on_sphere_wall_restitution_converges_and_duration_within_half_percent() {
+    assert_restitution_converges("sphere-wall", 0.85, sphere_wall_collision);
 }
 
 /// A sphere resting on an incline of `theta_deg`, friction `f` with the base; returns the
@@ -711,15 +737,14 @@ fn steps_one_at_a_time_equal_a_run_of_them() {
 struct Oscillation {
     /// Mean period between upward zero crossings of u (s).
     period: f64,
-    /// 2 pi / sqrt(w^2 - gamma^2) with the scheme's gamma (s).
+    /// 2 pi / sqrt(w^2 - gamma^2) (s).
     analytic_period: f64,
     /// Decay rate of u's peaks (1/s).
     decay: f64,
-    /// gamma of the contact law alone, c_t (1/m + r^2/I) / 2 (1/s).
+    /// Last peak of u over the first.
+    amplitude_ratio: f64,
+    /// gamma of the contact law, c_t (1/m + r^2/I) / 2 (1/s).
     physical_decay: f64,
-    /// gamma of the scheme: the dashpot plus the spring's increment taken with the predicted
-    /// end-of-step velocity, which acts as a dashpot k_t dt / 2 (1/s).
-    scheme_decay: f64,
 }
 
 /// A sphere resting on a horizontal base under gravity, kicked tangentially: the contact
@@ -761,7 +786,6 @@ fn tangential_oscillation(model: ContactModel, periods: usize, steps: f64) -> Os
     let omega = (k_t * coupling).sqrt();
     let dt = 2.0 * std::f64::consts::PI / omega / steps;
     let physical_decay = 0.5 * p.tangential_damping * coupling;
-    let scheme_decay = 0.5 * (p.tangential_damping + 0.5 * k_t * dt) * coupling;
     // a kick whose spring force stays below a tenth of the friction limit f m g
     let kick = 0.1 * p.friction * mass * g / k_t * omega;
     particles.velocity[0] = [kick, 0.0, 0.0];
@@ -787,47 +811,57 @@ fn tangential_oscillation(model: ContactModel, periods: usize, steps: f64) -> Os
     Oscillation {
         period,
         analytic_period: 2.0 * std::f64::consts::PI
-            / (omega * omega - scheme_decay * scheme_decay).sqrt(),
+            / (omega * omega - physical_decay * physical_decay).sqrt(),
         decay: -(peaks[periods - 1] / peaks[0]).ln() / ((periods - 1) as f64 * period),
+        amplitude_ratio: peaks[periods - 1] / peaks[0],
         physical_decay,
-        scheme_decay,
     }
 }
 
 #[test]
 fn a_kicked_sphere_resting_on_the_base_oscillates_at_the_coupled_tangential_frequency() {
-    // The contact law alone conserves the oscillation when c_t = 0. The engine increments the
-    // tangential spring with the predicted end-of-step velocity (the one its dashpots see,
-    // docs/PHYSICS.md "Integration"), v_n + dt a_n rather than the half-step v_n + dt a_n / 2;
-    // for the spring that acts as an extra dashpot k_t dt / 2, a decay of exp(-pi^2 / N) per
-    // period at N steps per period (18 % at the flume's N of about 50). This test pins that
-    // down: the period within 0.5 % of 2 pi / w and the decay rate within 1 % of the scheme's
-    // (c_t + k_t dt / 2) (1/m + r^2/I) / 2, at two step sizes (the numerical part halves with
-    // dt) and with c_t = 0 and 0.5 c_n, for the fixed-ratio and the Mindlin k_t.
+    // With c_t = 0 the contact law conserves the oscillation: over 100 periods its amplitude
+    // stays within 0.5 % and its period within 0.5 % of 2 pi / w. With c_t = 0.5 c_n the decay
+    // rate is within 1 % of (c_t / 2) (1/m + r^2/I) over 20 periods. For the fixed-ratio and the
+    // Mindlin k_t, at 100 steps per period (the flume's default step gives about 50). The
+    // spring's increment uses the half-step velocity (docs/PHYSICS.md "Integration"); with the
+    // predicted end-of-step velocity instead it would decay by exp(-pi^2 / N) per period.
     let fixed = ContactModel {
         tangential: flumecal::contact::TangentialStiffness::Ratio { ratio: 2.0 / 7.0 },
         ..Default::default()
     };
     for (name, model) in [("fixed ratio", fixed), ("Mindlin", ContactModel::default())] {
-        for ratio in [0.0, 0.5] {
+        for (ratio, periods) in [(0.0, 100), (0.5, 20)] {
             let model = ContactModel {
                 tangential_damping_ratio: ratio,
                 ..model
             };
-            for steps in [100.0, 200.0] {
-                let o = tangential_oscillation(model, 20, steps);
-                let what = format!("{name}, c_t = {ratio} c_n, {steps} steps per period");
+            let o = tangential_oscillation(model, periods, 100.0);
+            let what = format!("{name}, c_t = {ratio} c_n, {periods} periods");
+            println!(
+                "{what}: period {:.5} of the analytic, amplitude ratio {:.5}, decay {:.4} 1/s (analytic {:.4})",
+                o.period / o.analytic_period,
+                o.amplitude_ratio,
+                o.decay,
+                o.physical_decay
+            );
+            assert!(
+                (o.period / o.analytic_period - 1.0).abs() < 0.005,
+                "{what}: period {:e} s, analytic {:e} s",
+                o.period,
+                o.analytic_period
+            );
+            if ratio == 0.0 {
                 assert!(
-                    (o.period / o.analytic_period - 1.0).abs() < 0.005,
-                    "{what}: period {:e} s, analytic {:e} s",
-                    o.period,
-                    o.analytic_period
+                    (o.amplitude_ratio - 1.0).abs() < 0.005,
+                    "{what}: amplitude after {periods} periods {} of the first",
+                    o.amplitude_ratio
                 );
+            } else {
                 assert!(
-                    (o.decay / o.scheme_decay - 1.0).abs() < 0.01,
-                    "{what}: decay {} 1/s, scheme {} 1/s (contact law alone {} 1/s)",
+                    (o.decay / o.physical_decay - 1.0).abs() < 0.01,
+                    "{what}: decay {} 1/s, analytic {} 1/s",
                     o.decay,
-                    o.scheme_decay,
                     o.physical_decay
                 );
             }

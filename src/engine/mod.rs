@@ -583,8 +583,6 @@ impl Simulation {
             radius,
             inv_mass,
             inv_inertia,
-            force,
-            torque,
             ..
         } = &mut self.particles;
         let reference = &nl.reference;
@@ -633,8 +631,6 @@ impl Simulation {
             records: &mut self.records,
             velocity,
             spin,
-            force,
-            torque,
             wall_shear: &mut self.wall_shear,
         };
         if self.wall_scratch.len() < threads {
@@ -707,13 +703,16 @@ impl Simulation {
         self.drifted = drift_next;
     }
 
-    /// First half of velocity Verlet, x += dt (v + dt/2 F/m), leaving in `velocity` (and `spin`)
-    /// the prediction v + dt F/m of the end-of-step velocity that the velocity-dependent forces
-    /// (dashpots, tangential spring) use; [`Simulation::compute_forces`] corrects it with the new
-    /// force to the velocity-Verlet value v + dt/2 (F_old + F_new)/m.
+    /// First half of velocity Verlet: v += dt/2 F/m (and the spin likewise), then x += dt v,
+    /// leaving in `velocity` (and `spin`) the half-step velocity that the velocity-dependent
+    /// forces (dashpots, the tangential spring's increment) use, as LAMMPS's `fix nve/sphere`
+    /// does; [`Simulation::compute_forces`] adds the second half kick dt/2 F_new/m.
     ///
-    /// Evaluating the dashpots at the half-step velocity instead would lag them by dt/2 and bias
-    /// the restitution by about 0.5 % at dt = tau/50.
+    /// The half-step velocity is the midpoint of the step, so the tangential spring's increment
+    /// -k_t v_t dt keeps an undamped spring's energy (the predicted end-of-step velocity
+    /// v + dt F/m, used before 0.6, acted as a numerical dashpot k_t dt / 2); the dashpots lag by
+    /// dt/2, which moves the restitution by about 0.5 % at dt = tau/50 (docs/PHYSICS.md,
+    /// "Integration").
     ///
     /// Also decides whether the list must be rebuilt (some sphere moved more than half the skin
     /// or left the keep region): an OR over spheres, so independent of the thread count.
@@ -984,9 +983,8 @@ pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
 }
 
 /// The particle arrays that the gather pass updates (all slots, or those of a part): centres
-/// (m), velocities (m/s), spins (rad/s), the last step's forces and torques (N, N m; only
-/// read: the completed pair sums become the new ones) and wall springs (N, `n_walls` per
-/// sphere).
+/// (m), velocities (m/s), spins (rad/s) and wall springs (N, `n_walls` per sphere).
+/// The completed pair sums become the new forces and torques.
 struct GatherArrays<'s> {
     position: &'s mut [[f64; 3]],
     /// Centres and radii as [x, y, z, r] (see `Simulation::records`), written with the
@@ -994,8 +992,6 @@ struct GatherArrays<'s> {
     records: &'s mut [[f64; 4]],
     velocity: &'s mut [[f64; 3]],
     spin: &'s mut [[f64; 3]],
-    force: &'s mut [[f64; 3]],
-    torque: &'s mut [[f64; 3]],
     wall_shear: &'s mut [[f64; 3]],
 }
 
@@ -1031,20 +1027,14 @@ impl<'s> GatherArrays<'s> {
             .zip(split_at_cuts(self.records, cuts, 1))
             .zip(split_at_cuts(self.velocity, cuts, 1))
             .zip(split_at_cuts(self.spin, cuts, 1))
-            .zip(split_at_cuts(self.force, cuts, 1))
-            .zip(split_at_cuts(self.torque, cuts, 1))
             .zip(split_at_cuts(self.wall_shear, cuts, n_walls))
             .map(
-                |((((((position, records), velocity), spin), force), torque), wall_shear)| {
-                    GatherArrays {
-                        position,
-                        records,
-                        velocity,
-                        spin,
-                        force,
-                        torque,
-                        wall_shear,
-                    }
+                |((((position, records), velocity), spin), wall_shear)| GatherArrays {
+                    position,
+                    records,
+                    velocity,
+                    spin,
+                    wall_shear,
                 },
             )
     }
@@ -1067,8 +1057,6 @@ struct SharedGather<'s> {
     records: team::Shared<'s, [f64; 4]>,
     velocity: team::Shared<'s, [f64; 3]>,
     spin: team::Shared<'s, [f64; 3]>,
-    force: team::Shared<'s, [f64; 3]>,
-    torque: team::Shared<'s, [f64; 3]>,
     wall_shear: team::Shared<'s, [f64; 3]>,
     sum_force: team::Shared<'s, [f64; 3]>,
     sum_torque: team::Shared<'s, [f64; 3]>,
@@ -1096,8 +1084,6 @@ impl SharedGather<'_> {
                 records: self.records.piece_mut(slots.clone()),
                 velocity: self.velocity.piece_mut(slots.clone()),
                 spin: self.spin.piece_mut(slots.clone()),
-                force: self.force.piece_mut(slots.clone()),
-                torque: self.torque.piece_mut(slots.clone()),
                 wall_shear: self.wall_shear.piece_mut(walls),
             }
             .part(
@@ -1226,8 +1212,6 @@ fn fused_pass(
         records: team::Shared::new(gather.records),
         velocity: team::Shared::new(gather.velocity),
         spin: team::Shared::new(gather.spin),
-        force: team::Shared::new(gather.force),
-        torque: team::Shared::new(gather.torque),
         wall_shear: team::Shared::new(gather.wall_shear),
         sum_force: team::Shared::new(sum_force),
         sum_torque: team::Shared::new(sum_torque),
@@ -1505,9 +1489,9 @@ impl<'a> DriftSettings<'a> {
     ) {
         let kick = scale(f, self.half * inv_mass);
         let spin_kick = scale(t, self.half * inv_inertia);
-        *x = add(*x, scale(add(*v, kick), self.dt));
-        *v = add(*v, scale(kick, 2.0));
-        *w = add(*w, scale(spin_kick, 2.0));
+        *v = add(*v, kick);
+        *w = add(*w, spin_kick);
+        *x = add(*x, scale(*v, self.dt));
     }
 
     /// True if the sphere in `slot`, now at `x`, makes a rebuild due: it moved more than half
@@ -1785,8 +1769,8 @@ struct WallOut {
 /// The spheres from slot `first` on that one call of the gather pass updates: their pair sums
 /// (gravity plus own-block pair forces, N, and pair torques, N m; see [`pairs`]; completed
 /// here into the new force and torque), their last step's force and torque (N, N m; only
-/// read), velocity and spin (predicted on entry,
-/// end of step on return, or the next step's prediction), centres (moved only by the next
+/// read), velocity and spin (half-step on entry,
+/// end of step on return, or the next step's half-step), centres (moved only by the next
 /// step's drift) and wall springs (N, `n_walls` per sphere).
 struct GatherPart<'s> {
     first: usize,
@@ -1813,8 +1797,6 @@ impl Gather<'_> {
                 s,
                 part.sum_force,
                 part.sum_torque,
-                p.force,
-                p.torque,
                 p.position,
                 p.records,
                 p.velocity,
@@ -1856,14 +1838,12 @@ impl Gather<'_> {
                     records,
                     velocity,
                     spin,
-                    force,
-                    torque,
                     wall_shear,
                 },
             ..
         } = part;
         let n_walls = self.n_walls;
-        let n = force.len();
+        let n = velocity.len();
         let WallScratch { hits, out } = scratch;
         let mut start = 0;
         let mut work = GatherWork {
@@ -1930,8 +1910,6 @@ impl Gather<'_> {
                 first + a,
                 &sum_force[a..b],
                 &sum_torque[a..b],
-                &force[a..b],
-                &torque[a..b],
                 &mut position[a..b],
                 &mut records[a..b],
                 &mut velocity[a..b],
@@ -1959,8 +1937,6 @@ impl Gather<'_> {
         first: usize,
         sum_force: &[[f64; 3]],
         sum_torque: &[[f64; 3]],
-        force: &[[f64; 3]],
-        torque: &[[f64; 3]],
         position: &mut [[f64; 3]],
         records: &mut [[f64; 4]],
         velocity: &mut [[f64; 3]],
@@ -1968,7 +1944,7 @@ impl Gather<'_> {
     ) -> bool {
         use lanes::LANES;
         let n = sum_force.len();
-        let (sum_torque, force, torque) = (&sum_torque[..n], &force[..n], &torque[..n]);
+        let sum_torque = &sum_torque[..n];
         let (position, velocity, spin) = (&mut position[..n], &mut velocity[..n], &mut spin[..n]);
         let records = &mut records[..n];
         let radius = &self.radius[first..first + n];
@@ -1978,7 +1954,7 @@ impl Gather<'_> {
         let grouped = n / LANES * LANES;
         let flat = |v: &[[f64; 3]]| v.as_ptr() as *const f64;
         let flat_mut = |v: &mut [[f64; 3]]| v.as_mut_ptr() as *mut f64;
-        let (sf, st, f_old, t_old) = (flat(sum_force), flat(sum_torque), flat(force), flat(torque));
+        let (sf, st) = (flat(sum_force), flat(sum_torque));
         let (x, v, w) = (flat_mut(position), flat_mut(velocity), flat_mut(spin));
         let splat = T::splat;
         for k in (0..grouped).step_by(LANES) {
@@ -2000,18 +1976,18 @@ impl Gather<'_> {
                 for c in 0..3 {
                     let at = 3 * k + c * LANES;
                     let f = T::load(sf.add(at));
-                    // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
-                    let vel = T::load(v.add(at)) + (f - T::load(f_old.add(at))) * kick_m[c];
+                    // half-step v + dt/2 F_old/m  ->  end of step v + dt/2 (F_old + F_new)/m
+                    let vel = T::load(v.add(at)) + f * kick_m[c];
                     let t = T::load(st.add(at));
-                    let spn = T::load(w.add(at)) + (t - T::load(t_old.add(at))) * kick_i[c];
+                    let spn = T::load(w.add(at)) + t * kick_i[c];
                     match &next {
                         Some((m, i, dt)) => {
-                            // the next step's kick and drift (`DriftSettings::sphere`)
-                            let kick = f * m[c];
-                            let centre = T::load(x.add(at)) + (vel + kick) * splat(*dt);
+                            // the next step's half kick and drift (`DriftSettings::sphere`)
+                            let half_step = vel + f * m[c];
+                            let centre = T::load(x.add(at)) + half_step * splat(*dt);
                             centre.store(x.add(at));
-                            (vel + kick * splat(2.0)).store(v.add(at));
-                            (spn + (t * i[c]) * splat(2.0)).store(w.add(at));
+                            half_step.store(v.add(at));
+                            (spn + t * i[c]).store(w.add(at));
                         }
                         None => {
                             vel.store(v.add(at));
@@ -2030,9 +2006,9 @@ impl Gather<'_> {
         }
         for k in grouped..n {
             let (f, t) = (sum_force[k], sum_torque[k]);
-            // predicted v + dt F_old/m  ->  v + dt/2 (F_old + F_new)/m
-            velocity[k] = add(velocity[k], scale(sub(f, force[k]), half * inv_mass[k]));
-            spin[k] = add(spin[k], scale(sub(t, torque[k]), half * inv_inertia[k]));
+            // half-step v + dt/2 F_old/m  ->  end of step v + dt/2 (F_old + F_new)/m
+            velocity[k] = add(velocity[k], scale(f, half * inv_mass[k]));
+            spin[k] = add(spin[k], scale(t, half * inv_inertia[k]));
             if let Some(next) = &self.next {
                 let (x, v, w) = (&mut position[k], &mut velocity[k], &mut spin[k]);
                 next.sphere(x, v, w, f, t, inv_mass[k], inv_inertia[k]);
@@ -2113,7 +2089,7 @@ impl Gather<'_> {
     fn walls_scalar(&self, part: &mut GatherPart<'_>) {
         let n_walls = self.n_walls;
         let p = &mut part.spheres;
-        for k in 0..p.force.len() {
+        for k in 0..p.velocity.len() {
             let slot = part.first + k;
             let (f, t) = (&mut part.sum_force[k], &mut part.sum_torque[k]);
             let (pos, r) = (p.position[k], self.radius[slot]);
