@@ -413,7 +413,7 @@ pub const CBRT_MAGIC: u64 = 0x2A9F_7893_782D_A1CE;
 /// 1/16 below 2^50), an error under 1/8, while n / 3 (a whole number and 0, 1/3 or 2/3) lies
 /// at least 1/6 from the nearest half-integer. Above, the two may
 /// differ by one (a test checks both claims), which moves the guess by 2^-41 of itself. The
-/// vector kernel ([`crate::engine::lanes`]) computes the same bits with the same operations.
+/// vector kernel (`engine::lanes`) computes the same bits with the same operations.
 #[inline(always)]
 pub fn cbrt_guess(x: f64) -> f64 {
     const TWO52: f64 = 4_503_599_627_370_496.0;

@@ -6,7 +6,13 @@
 //! current tangent plane each step (keeping its magnitude), incremented by -k_t v_t dt with v_t
 //! the tangential relative velocity at the contact point (spins included), and capped at
 //! f max(F_n, 0); when capped the stored spring is reset so that spring + dashpot equals the cap.
+//!
+//! Two forms of the one law, side by side: [`sphere_sphere`] + [`contact_force`] for one
+//! contact (the scalar walls, the tests), and `kernel` for a batch of contacts in SIMD lanes
+//! (the pair pass and the batched walls), the same operations in the same order, so the same
+//! bits (`pairs/tests.rs` checks them lane by lane).
 
+use super::lanes::{cbrt, Lanes, V3};
 use super::state::{add, cross, dot, scale, sub};
 use crate::contact::PairParams;
 
@@ -167,4 +173,107 @@ pub fn sphere_wall(
         arm_second: 0.0,
         relative_velocity,
     })
+}
+
+// The same contact law for LANES pairs at once, as the pair pass and the walls evaluate it.
+
+/// Inputs of [`LANES`](super::lanes::LANES) touching sphere pairs.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Batch<T> {
+    /// Centres of the first spheres (m).
+    pub position_i: V3<T>,
+    /// Centres of the second spheres (m).
+    pub position_j: V3<T>,
+    /// Velocities of the first spheres (m/s).
+    pub velocity_i: V3<T>,
+    /// Velocities of the second spheres (m/s).
+    pub velocity_j: V3<T>,
+    /// Spins of the first spheres (rad/s).
+    pub spin_i: V3<T>,
+    /// Spins of the second spheres (rad/s).
+    pub spin_j: V3<T>,
+    /// Radii of the first spheres (m).
+    pub radius_i: T,
+    /// Radii of the second spheres (m).
+    pub radius_j: T,
+    /// Stored tangential springs (N, force on the first sphere).
+    pub shear: V3<T>,
+}
+
+/// Results of [`kernel`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BatchOut<T> {
+    /// Force on the first spheres (N); the second get minus this.
+    pub force: V3<T>,
+    /// Torques on the first spheres (N m).
+    pub torque_i: V3<T>,
+    /// Torques on the second spheres (N m).
+    pub torque_j: V3<T>,
+    /// Updated tangential springs (N).
+    pub shear: V3<T>,
+}
+
+/// [`sphere_sphere`] followed by [`contact_force`] for
+/// [`LANES`](super::lanes::LANES) touching pairs at once, the same operations in the same order (a test checks the
+/// results bit for bit); branches become per-lane selects. With `mostly_stuck` set, the
+/// Coulomb cap's square root and division are skipped when no lane slides (the same results;
+/// it pays where most contacts stick, as between spheres, and not where the branch is hard to
+/// predict, as on the base).
+#[inline(always)]
+pub(crate) fn kernel<T: Lanes>(
+    b: &Batch<T>,
+    params: &PairParams,
+    dt: f64,
+    mostly_stuck: bool,
+) -> BatchOut<T> {
+    // kinematics (sphere_sphere)
+    let d = b.position_j - b.position_i;
+    let dist = d.dot(d).sqrt();
+    let reach = b.radius_i + b.radius_j;
+    let n = d.scale(T::splat(1.0) / dist);
+    let overlap = reach - dist;
+    let half = T::splat(0.5);
+    let arm_i = b.radius_i - half * overlap;
+    let arm_j = b.radius_j - half * overlap;
+    let spin = b.spin_i.scale(arm_i) + b.spin_j.scale(arm_j);
+    let relative_velocity = (b.velocity_i - b.velocity_j) + spin.cross(n);
+
+    // contact law (contact_force)
+    let zero = T::splat(0.0);
+    let approach = relative_velocity.dot(n);
+    let normal_force =
+        T::splat(params.normal_stiffness) * overlap + T::splat(params.normal_damping) * approach;
+    let normal_clipped = normal_force.max(zero);
+    let v_t = relative_velocity - n.scale(approach);
+    let shear = b.shear;
+    let old = shear.dot(shear);
+    let mut s = shear - n.scale(shear.dot(n));
+    let new = s.dot(s);
+    // rotated where new > 0 and new != old
+    let rotated = V3::where_ne(new, old, s.scale((old / new).sqrt()), s);
+    s = V3::where_gt(new, zero, rotated, s);
+    let k_t = if params.mindlin_coefficient > 0.0 {
+        T::splat(params.mindlin_coefficient) * cbrt(normal_clipped.max(zero))
+    } else {
+        T::splat(params.fixed_tangential_stiffness)
+    };
+    s = s - v_t.scale(k_t * T::splat(dt));
+    let dashpot = v_t.scale(T::splat(-params.tangential_damping));
+    let mut tangential = s + dashpot;
+    let limit = T::splat(params.friction) * normal_clipped;
+    let t2 = tangential.dot(tangential);
+    let limit2 = limit * limit;
+    if !mostly_stuck || T::any_gt(t2, limit2) {
+        let capped = V3::where_gt(t2, zero, tangential.scale(limit / t2.sqrt()), V3::zero());
+        s = V3::where_gt(t2, limit2, capped - dashpot, s);
+        tangential = V3::where_gt(t2, limit2, capped, tangential);
+    }
+
+    let nxt = n.cross(tangential);
+    BatchOut {
+        force: n.scale(-normal_force) + tangential,
+        torque_i: nxt.scale(arm_i),
+        torque_j: nxt.scale(arm_j),
+        shear: s,
+    }
 }

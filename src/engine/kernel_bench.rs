@@ -2,8 +2,9 @@
 //! for `examples/kernel_micro.rs`: the lane types stay inside the crate, and the AVX2 build
 //! runs only where [`kernel_name`] says the engine would run it.
 
+use super::forces::{kernel, Batch};
 use super::lanes::{Lanes, Portable, LANES, V3};
-use super::pairs::{kernel, simd_available, Batch};
+use super::pairs::simd_available;
 use crate::contact::{PairKind, PairParams};
 use std::time::Instant;
 
@@ -72,7 +73,7 @@ unsafe fn run_avx(p: &PairParams, rounds: usize) -> f64 {
     run::<super::lanes::Avx>(p, rounds)
 }
 
-/// Times `rounds` x 1000 batches of [`LANES`] contacts of the default sphere-sphere
+/// Times `rounds` x 1000 batches of `LANES` contacts of the default sphere-sphere
 /// constants (a fixed k_t = 2/7 k_n instead of Mindlin's with `fixed`): the portable lanes,
 /// and the AVX2 lanes where the engine runs them.
 pub fn kernel_micro(fixed: bool, rounds: usize) -> Vec<KernelTiming> {

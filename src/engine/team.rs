@@ -383,6 +383,64 @@ impl Claims {
     }
 }
 
+/// Runs `work` on each of `parts`, part t on member t of this thread's team when it leads
+/// one of that size (each thread then gets the same part in every pass of a step and finds its
+/// spheres' data in its own core's cache); otherwise with rayon::join, the calling thread
+/// taking the first part and idle pool threads stealing the others.
+pub(crate) fn broadcast_parts<A: Send>(parts: Vec<A>, work: impl Fn(A) + Sync) {
+    if size() == Some(parts.len()) {
+        let slots: Vec<std::sync::Mutex<Option<A>>> = parts
+            .into_iter()
+            .map(|a| std::sync::Mutex::new(Some(a)))
+            .collect();
+        run(&|t| {
+            let part = slots
+                .get(t)
+                .and_then(|m| m.lock().ok().and_then(|mut a| a.take()));
+            if let Some(a) = part {
+                work(a);
+            }
+        });
+        return;
+    }
+    fn split<A: Send>(mut parts: Vec<A>, work: &(impl Fn(A) + Sync)) {
+        match parts.len() {
+            0 => {}
+            1 => work(parts.pop().expect("one part")),
+            len => {
+                let right = parts.split_off(len / 2);
+                rayon::join(|| split(parts, work), || split(right, work));
+            }
+        }
+    }
+    split(parts, &work);
+}
+
+/// Splits `v` into consecutive pieces at the slot boundaries `cuts` (first 0, last v.len()
+/// or beyond, scaled by `per_slot` items per slot), one piece per part, without allocating
+/// (it runs before every pass on more than one thread).
+pub(crate) fn split_at_cuts<'a, T>(
+    v: &'a mut [T],
+    cuts: &'a [usize],
+    per_slot: usize,
+) -> impl Iterator<Item = &'a mut [T]> + 'a {
+    split_by_lengths(v, cuts.windows(2).map(move |w| (w[1] - w[0]) * per_slot))
+}
+
+/// Splits `v` into consecutive pieces of `lengths` (the last ones cut short at the end of
+/// `v`), without allocating.
+pub(crate) fn split_by_lengths<'a, T>(
+    mut v: &'a mut [T],
+    lengths: impl Iterator<Item = usize> + 'a,
+) -> impl Iterator<Item = &'a mut [T]> + 'a {
+    lengths.map(move |len| {
+        let len = len.min(v.len());
+        let (part, rest) = std::mem::take(&mut v).split_at_mut(len);
+        v = rest;
+        part
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
