@@ -570,44 +570,46 @@ pub fn locate_in_toml(path: &Path, text: &str, e: Error) -> Error {
     }
 }
 
-/// The keys written in a TOML text, as (1-based line, dotted key with its table's name):
-/// `key = ...` lines outside multi-line arrays, under the last `[table]` or `[[array]]`
-/// header. A line-based reading for messages only (a key inside an inline table or on an
-/// array's continuation line is not listed).
-fn toml_keys(text: &str) -> impl Iterator<Item = (usize, String)> + '_ {
-    let mut table = String::new();
-    // brackets left open by earlier lines: inside a multi-line array
-    let mut open = 0usize;
-    text.lines().enumerate().filter_map(move |(k, line)| {
-        let line = line.split('#').next().unwrap_or("").trim();
-        let inside = open > 0;
-        let brackets = line.matches('[').count() as isize - line.matches(']').count() as isize;
-        open = open.saturating_add_signed(brackets);
-        if inside {
-            return None;
+/// The keys written in a TOML text, as (1-based line of the key, dotted key): `a.b` for key
+/// `b` of table `a` however it is written (`[a] b = 1`, `a.b = 1`, `a = { b = 1 }`), and
+/// `t[k].b` for key `b` of the k-th table of an array of tables `[[t]]`. Read from the TOML
+/// parser's spans, so a `#` or `=` inside a string cannot misplace a key; empty when the text
+/// is not valid TOML (its parse error has a span of its own).
+fn toml_keys(text: &str) -> impl Iterator<Item = (usize, String)> {
+    use toml::de::{DeTable, DeValue};
+    let line_of = |offset: usize| text[..offset.min(text.len())].matches('\n').count() + 1;
+    fn walk(
+        table: &DeTable<'_>,
+        prefix: &str,
+        line_of: &dyn Fn(usize) -> usize,
+        keys: &mut Vec<(usize, String)>,
+    ) {
+        for (key, value) in table.iter() {
+            let dotted = if prefix.is_empty() {
+                key.get_ref().to_string()
+            } else {
+                format!("{prefix}.{}", key.get_ref())
+            };
+            keys.push((line_of(key.span().start), dotted.clone()));
+            match value.get_ref() {
+                DeValue::Table(inner) => walk(inner, &dotted, line_of, keys),
+                DeValue::Array(items) => {
+                    for (k, item) in items.iter().enumerate() {
+                        if let DeValue::Table(inner) = item.get_ref() {
+                            walk(inner, &format!("{dotted}[{k}]"), line_of, keys);
+                        }
+                    }
+                }
+                _ => {}
+            }
         }
-        if let Some(header) = line.strip_prefix('[') {
-            let name = header
-                .trim_start_matches('[')
-                .split(']')
-                .next()
-                .unwrap_or("");
-            table = name.trim().to_string();
-            open = 0;
-            return None;
-        }
-        let (key, _) = line.split_once('=')?;
-        let key = key.trim().trim_matches('"');
-        if key.is_empty() || key.contains(['{', '[', ' ']) {
-            return None;
-        }
-        let dotted = if table.is_empty() {
-            key.to_string()
-        } else {
-            format!("{table}.{key}")
-        };
-        Some((k + 1, dotted))
-    })
+    }
+    let mut keys = Vec::new();
+    if let Ok(root) = DeTable::parse(text) {
+        walk(root.get_ref(), "", &line_of, &mut keys);
+    }
+    keys.sort();
+    keys.into_iter()
 }
 
 #[cfg(test)]
@@ -630,6 +632,41 @@ mod tests {
         for w in s.walls(0.45) {
             assert!(w.plane_distance(inside) > 0.0, "{} faces away", w.name);
         }
+    }
+
+    #[test]
+    fn keys_are_found_at_their_lines_however_they_are_written() {
+        // a bracket and a hash inside strings, a dotted key, an inline table and an array of
+        // tables: every key at its own line, with its table's name
+        let text = "title = \"run [a # b\"\n[reservoir]\nlength = 0.3\nwall.x = 1\n\
+                    gate = { lift_speed = 2 }\n[[targets]]\nangle = 19\n[[targets]]\n\
+                    # a comment = 3\nangle = 24\n";
+        let keys: Vec<(usize, String)> = toml_keys(text).collect();
+        for (line, key) in [
+            (1, "title"),
+            (3, "reservoir.length"),
+            (4, "reservoir.wall.x"),
+            (5, "reservoir.gate.lift_speed"),
+            (7, "targets[0].angle"),
+            (10, "targets[1].angle"),
+        ] {
+            assert!(
+                keys.contains(&(line, key.to_string())),
+                "{key} at line {line} not in {keys:?}"
+            );
+        }
+        assert!(!keys.iter().any(|(_, k)| k.contains("comment")), "{keys:?}");
+        // a range error is placed at its key's line, past the bracket in the string
+        let e = locate_in_toml(
+            Path::new("s.toml"),
+            text,
+            Error::Config {
+                field: "reservoir.length".into(),
+                message: "too short".into(),
+            },
+        );
+        assert!(e.to_string().contains("s.toml:3"), "{e}");
+        assert_eq!(toml_keys("not = [toml").count(), 0);
     }
 
     #[test]

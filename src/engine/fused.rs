@@ -86,6 +86,19 @@ pub(super) const STOLEN_CHUNK: usize = 32;
 pub static HOLD_BACK_MEMBER: std::sync::atomic::AtomicUsize =
     std::sync::atomic::AtomicUsize::new(usize::MAX);
 
+/// What one [`fused_pass`] reports besides its results in the arrays.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct FusedOutcome {
+    /// True if the next step's drift (done in the pass) made a rebuild due.
+    pub(super) rebuild_due: bool,
+    /// Seconds member 0 spent on its pairs (s).
+    pub(super) pairs_seconds: f64,
+    /// Slots gathered after waiting for an earlier member's pairs.
+    pub(super) handed_over: u64,
+    /// Slots gathered by another member than their owner.
+    pub(super) stolen: u64,
+}
+
 /// The pair pass and the gather pass of a step as one pass of the current team, part t of
 /// `block_cuts` (slots `slot_cuts[t]..slot_cuts[t + 1]`) on member t; returns whether the
 /// drift made a rebuild due, the seconds member 0 spent on its pairs, the number of slots
@@ -121,7 +134,7 @@ pub(super) fn fused_pass(
     block_cuts: &[usize],
     slot_cuts: &[usize],
     scratch: &mut [WallScratch],
-) -> (bool, f64, u64, u64) {
+) -> FusedOutcome {
     use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
     let layout = pass.layout;
     let parts = block_cuts.len() - 1;
@@ -325,10 +338,10 @@ pub(super) fn fused_pass(
             due.store(true, Ordering::Relaxed);
         }
     });
-    (
-        due.into_inner(),
-        f64::from_bits(pairs_seconds.into_inner()),
-        handed_over.into_inner(),
-        stolen.into_inner(),
-    )
+    FusedOutcome {
+        rebuild_due: due.into_inner(),
+        pairs_seconds: f64::from_bits(pairs_seconds.into_inner()),
+        handed_over: handed_over.into_inner(),
+        stolen: stolen.into_inner(),
+    }
 }

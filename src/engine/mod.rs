@@ -577,7 +577,7 @@ impl Simulation {
         }
         let clock = std::time::Instant::now();
         let due = if parallel && team::size() == Some(threads) {
-            let (due, pairs_seconds, handed_over, stolen) = fused_pass(
+            let outcome = fused_pass(
                 &pass,
                 &ctx,
                 sums,
@@ -586,11 +586,11 @@ impl Simulation {
                 &self.slot_cuts,
                 &mut self.wall_scratch,
             );
-            self.timings.pairs += pairs_seconds;
-            self.timings.handed_over += handed_over;
-            self.timings.stolen += stolen;
-            self.timings.gather += clock.elapsed().as_secs_f64() - pairs_seconds;
-            due
+            self.timings.pairs += outcome.pairs_seconds;
+            self.timings.handed_over += outcome.handed_over;
+            self.timings.stolen += outcome.stolen;
+            self.timings.gather += clock.elapsed().as_secs_f64() - outcome.pairs_seconds;
+            outcome.rebuild_due
         } else {
             pass.with_spheres(0, gather.records, gather.velocity, gather.spin)
                 .run(sums, block_cuts);
