@@ -114,16 +114,51 @@ impl Table {
 ///
 /// `required` columns must all be present; `optional` ones may be; any other column is an
 /// error (so a typo in a header is never silently ignored). Lines starting with `#` are
-/// comments. A UTF-8 byte-order mark and CRLF line ends are accepted. Every value must
-/// parse as a finite number. Errors name `file`, the 1-based line and the column.
+/// comments. A UTF-8 byte-order mark, CRLF line ends and quoted fields are accepted (the
+/// `csv` crate splits the records; the checks here are ours). Every value must parse as a
+/// finite number. Errors name `file`, the 1-based line and the column.
 pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]) -> Result<Table> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')))
-        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
-    let (header_line, header) = lines.next().ok_or_else(|| {
+    // comment lines blanked, not removed, so that every record keeps its line number
+    let text: String = text
+        .split_inclusive('\n')
+        .map(|l| {
+            if l.trim_start().starts_with('#') {
+                "\n"
+            } else {
+                l
+            }
+        })
+        .collect();
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .trim(csv::Trim::All)
+        .flexible(true)
+        .from_reader(text.as_bytes());
+    // the 1-based line of a record: the reader's own line count skips blank lines and its
+    // byte position may still stand on the line end before the record
+    let bytes = text.as_bytes();
+    let line_at = |p: Option<&csv::Position>| {
+        p.map_or(0, |p| {
+            let mut byte = (p.byte() as usize).min(bytes.len());
+            while byte < bytes.len() && matches!(bytes[byte], b'\r' | b'\n') {
+                byte += 1;
+            }
+            bytes[..byte].iter().filter(|&&b| b == b'\n').count() + 1
+        })
+    };
+    // (1-based line, fields) of every record that is not blank
+    let mut records = reader.records().filter_map(|r| match r {
+        Ok(rec) if rec.iter().all(str::is_empty) => None,
+        Ok(rec) => Some(Ok((line_at(rec.position()), rec))),
+        Err(e) => Some(Err(Error::input(
+            file,
+            line_at(e.position()),
+            "row",
+            format!("not readable as CSV: {e}"),
+        ))),
+    });
+    let (header_line, header) = records.next().transpose()?.ok_or_else(|| {
         Error::input(
             file,
             0,
@@ -134,13 +169,13 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
             ),
         )
     })?;
-    let columns: Vec<String> = split_csv_line(header)
-        .map(|s| s.trim().to_string())
-        .collect();
+    // quotes left around a field by a space before them (`a, "b"`) are dropped too
+    let clean = |f: &str| f.trim_matches('"').trim().to_string();
+    let columns: Vec<String> = header.iter().map(clean).collect();
     if columns.len() == 1 && required.len() > 1 {
-        let hint = if header.contains(';') {
+        let hint = if columns[0].contains(';') {
             " (found `;`: the delimiter must be a comma)"
-        } else if header.contains('\t') {
+        } else if columns[0].contains('\t') {
             " (found tabs: the delimiter must be a comma)"
         } else {
             ""
@@ -152,7 +187,7 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
             format!(
                 "expected comma-separated columns `{}`, found `{}`{hint}",
                 required.join(","),
-                header.trim()
+                columns[0]
             ),
         ));
     }
@@ -196,8 +231,8 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
         }
     }
     let mut rows = Vec::new();
-    for (line, l) in lines {
-        let fields: Vec<&str> = split_csv_line(l).collect();
+    for record in records {
+        let (line, fields) = record?;
         if fields.len() != columns.len() {
             return Err(Error::input(
                 file,
@@ -211,21 +246,16 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
             ));
         }
         let mut values = Vec::with_capacity(fields.len());
-        for (f, c) in fields.iter().zip(&columns) {
-            let v: f64 = f.trim().parse().map_err(|_| {
-                Error::input(
-                    file,
-                    line,
-                    c.clone(),
-                    format!("`{}` is not a number", f.trim()),
-                )
+        for (f, c) in fields.iter().map(clean).zip(&columns) {
+            let v: f64 = f.parse().map_err(|_| {
+                Error::input(file, line, c.clone(), format!("`{f}` is not a number"))
             })?;
             if !v.is_finite() {
                 return Err(Error::input(
                     file,
                     line,
                     c.clone(),
-                    format!("`{}` is not a finite number", f.trim()),
+                    format!("`{f}` is not a finite number"),
                 ));
             }
             values.push(v);
@@ -243,10 +273,6 @@ pub fn parse_table(file: &Path, text: &str, required: &[&str], optional: &[&str]
 pub fn read_table(file: &Path, required: &[&str], optional: &[&str]) -> Result<Table> {
     let text = read_text(file)?;
     parse_table(file, &text, required, optional)
-}
-
-fn split_csv_line(line: &str) -> impl Iterator<Item = &str> {
-    line.split(',').map(|f| f.trim().trim_matches('"'))
 }
 
 /// Formats rows of numbers as CSV text with a header (full round-trip precision).
@@ -339,6 +365,22 @@ mod tests {
         let t = parse("\u{feff}# c\r\nt,area_ratio\r\n0,1\r\n0.1,0.9\r\n").unwrap();
         assert_eq!(t.rows.len(), 2);
         assert_eq!(t.rows[1], (4, vec![0.1, 0.9]));
+    }
+
+    #[test]
+    fn lines_are_counted_past_blank_lines_comments_and_quotes() {
+        // quoted header names, a blank line, a whitespace-only line and a comment (with a
+        // quote and commas in it) between the rows: each row keeps its line in the file
+        let text = "\"t\", \"area_ratio\"\n0,1\n\n   \n# note: \"x, y\n0.1 , 0.9\n\n0.2,oops\n";
+        let e = parse(text).unwrap_err().to_string();
+        assert!(
+            e.contains("t.csv:8") && e.contains("area_ratio") && e.contains("oops"),
+            "{e}"
+        );
+        let t = parse(&text.replace("oops", "0.8")).unwrap();
+        let lines: Vec<usize> = t.rows.iter().map(|r| r.0).collect();
+        assert_eq!(lines, [2, 6, 8]);
+        assert_eq!(t.rows[1].1, [0.1, 0.9]);
     }
 
     #[test]

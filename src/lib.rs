@@ -9,10 +9,19 @@
 //! The modules follow the mission:
 //! - [`contact`]: linear spring-dashpot constants from material data (Hertz time, restitution,
 //!   Mindlin), per pair kind;
+//! - [`flume`]: the scene (reservoir, gate, flume, materials; TOML), its walls and gravity;
+//! - [`packing`]: filling the reservoir (pour, settle, level), packing CSV, LAMMPS import;
 //! - [`engine`]: the soft-sphere DEM engine (neighbour lists, contact forces, integration);
-//! - [`io`]: atomic writes, strict CSV tables, locks, the Ctrl-C flag;
-//! - [`calibrate`]: the calibration (strategies, surrogate, posterior, local and Slurm runners);
-//! - [`serve`]: the HTTP service and its dashboard.
+//! - [`simulate`]: forward runs with their probes, frames, checkpoints and summary;
+//! - [`measure`]: what the lab measures (projected area, PTV profiles, tracers, the front),
+//!   on frames and in memory;
+//! - [`calibrate`]: the calibration (strategies, surrogate, posterior, local and Slurm runners,
+//!   the report);
+//! - [`serve`]: the HTTP service and its dashboard;
+//! - [`commands`]: the work behind each CLI subcommand (`main.rs` only parses arguments);
+//! - [`plot`]: SVG plots; [`vtk`]: frames for ParaView; [`progress`]: progress bars;
+//! - [`io`]: atomic writes, strict CSV tables, locks, the Ctrl-C flag; [`rng`]: the seeded
+//!   generator; [`error`]: the library's error type.
 #![warn(missing_docs)]
 // Every unsafe operation sits in an unsafe block with a SAFETY comment, also in unsafe fns.
 #![deny(unsafe_op_in_unsafe_fn)]

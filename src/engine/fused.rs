@@ -62,19 +62,14 @@ impl SharedGather<'_> {
 /// Slots per chunk that a member of [`fused_pass`] claims of its own gather after its first
 /// claim (of all but its last [`STEAL_TAIL`] slots, and at least this many); with the tail
 /// shorter than a chunk, the second claim takes what the other members left of the tail.
-/// Measured on an Intel Skylake-SP VM, 2 threads, 19 degrees, 1000-step segments of each
-/// setting interleaved in one run: own chunks of 64 and taken ones of 64 were 2-3 % slower
-/// than 128 / 32; 128 / 32, 128 / 16 and 192 / 32 were within noise of each other (all with a
-/// first claim of all but the tail).
+/// (The sizes: benches/PERFORMANCE.md, "Measurements behind the constants".)
 pub(super) const OWN_CHUNK: usize = 128;
 /// Slots at the end of a member's own gather that another member may take (the owner claims
 /// the rest at once, then what is left of these in one more claim). Every chunk costs some work
 /// of its own (its wall contacts are evaluated in their own batches), and a slot gathered by
 /// another member costs both cores cache misses, in this step and in the next one's pairs.
-/// On a Zen 2 VM (2 threads, LAMMPS peer scene, 0.2 s): chunks of 128 throughout took 6.84 /
-/// 6.85 s, a tail of 256 6.65 / 6.67 s and no chunks taken at all 6.58 / 6.62 s; in another
-/// session, runs alternated three times: tails of 256, 128 and 64 took 6.82, 6.76 and 6.73 s
-/// on average, none taken 6.72 s. The small tail keeps some slack for a member held back.
+/// A small tail keeps some slack for a member held back (measured: benches/PERFORMANCE.md,
+/// "Measurements behind the constants").
 pub(super) const STEAL_TAIL: usize = 64;
 /// Slots per chunk that a member of [`fused_pass`] takes of another member's gather.
 pub(super) const STOLEN_CHUNK: usize = 32;

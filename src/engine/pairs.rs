@@ -31,9 +31,8 @@ use crate::contact::PairParams;
 use std::ops::Range;
 use std::sync::atomic::{AtomicU32, Ordering};
 
-/// Slots per block. Fixed, so that the summation order is the same on any thread count.
-/// 512 would be 1.5-2 % faster on one thread (fewer cross pairs) but 8 % slower on two for the
-/// 2937 spheres of the flume (six blocks split less evenly than twelve).
+/// Slots per block. Fixed, so that the summation order is the same on any thread count
+/// (why 256: benches/PERFORMANCE.md, "Measurements behind the constants").
 pub const BLOCK: usize = 256;
 
 /// Room of the ring of touching pairs found by the scan and not yet evaluated.
@@ -613,10 +612,8 @@ const RECLAIM_MARGIN: usize = 4;
 /// its remote list there again: one store of an entry's own `sphere` field per entry, in a
 /// burst, so that the lines' transfers overlap. The next part's member read those entries in
 /// the last pass, which took the lines to its core; the block's own stores of whole entries,
-/// spread over its pairs, would wait for them about one line at a time. On a Zen 2 VM whose
-/// two cores shared no cache (round trip 230-470 ns), rewriting 200 entries read by the other
-/// core took 4.7 us, and 1.2 + 0.5 us with such a burst first (0.4 us for entries the other
-/// core had not read); `prefetchw` did not help there. No-op for a block without remote
+/// spread over its pairs, would wait for them about one line at a time (measured:
+/// benches/PERFORMANCE.md, "Measurements behind the constants"). No-op for a block without remote
 /// entries last pass (every block on one thread, but for one pass after the thread count
 /// changes, whose rewrites change nothing). The count is a hint: after a rebuild it is
 /// that of the old layout, and it is cut to the room.

@@ -9,10 +9,8 @@ pub struct EngineSettings {
     pub time_step: f64,
     /// Gravity vector (m/s^2).
     pub gravity: [f64; 3],
-    /// Verlet skin as a fraction of the largest diameter (-). The default 0.05 was chosen by
-    /// timing the full flume (benches/PERFORMANCE.md, sixth session): against 0.1 it has a
-    /// sixth fewer candidate pairs and twice the rebuilds, and runs 1.5-3.5 % faster at 19
-    /// and 29 degrees, early and late in the avalanche; 0.03-0.04 were no faster.
+    /// Verlet skin as a fraction of the largest diameter (-); the default 0.05 was chosen by
+    /// timing the full flume (benches/PERFORMANCE.md, "Measurements behind the constants").
     pub skin_fraction: f64,
     /// Spheres whose centre leaves this box [min, max] (m) are removed; `None` keeps all.
     pub keep_region: Option<[[f64; 3]; 2]>,
