@@ -21,7 +21,7 @@
 //! `common`). Run with `cargo bench --bench lammps`.
 
 use flumecal::contact::{
-    damping_ratio, oscillator_contact_time, ContactTable, PairKind, PairParams,
+    damping_ratio, oscillator_contact_time, ContactTable, PairKind, PairParams, PerKind,
 };
 use flumecal::engine::{EngineSettings, Particles, Simulation, Wall};
 use nalgebra::Vector3;
@@ -139,11 +139,11 @@ fn scene(dir: &Path, skin_fraction: f64) -> Simulation {
     let xgt = env_number("FLUMECAL_LAMMPS_XGT", GT_RATIO);
     let mass = particles.mass(0);
     let contact = ContactTable {
-        kinds: [
+        kinds: PerKind::new(
             hooke(PairKind::SphereSphere, 0.5 * mass, GAMMA_PAIR, xgt),
             hooke(PairKind::SphereBase, mass, GAMMA_WALL, xgt),
             hooke(PairKind::SphereWall, mass, GAMMA_WALL, xgt),
-        ],
+        ),
     };
     // LAMMPS walls are infinite planes: make ours comfortably larger than the domain.
     let (x0, x1, h, w) = (-0.1, 1.2, 1.0, 0.15);

@@ -1,6 +1,6 @@
 //! The work behind each subcommand, so that `main.rs` only parses arguments.
 
-use crate::contact::{ContactTable, PairKind};
+use crate::contact::{ContactTable, Friction, PairKind};
 use crate::error::{Error, Result};
 use crate::flume::Scene;
 use crate::measure::{curve, profiles, trajectories};
@@ -34,29 +34,9 @@ pub fn use_threads(threads: usize) -> Result<()> {
         .map_err(|e| Error::config("--threads", e.to_string()))
 }
 
-/// Parses `f_ss,f_sb,f_sw`.
-pub fn parse_friction(text: &str) -> Result<[f64; 3]> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    if parts.len() != 3 {
-        return Err(Error::config(
-            "--friction",
-            format!("`{text}` must be three numbers f_ss,f_sb,f_sw"),
-        ));
-    }
-    let mut f = [0.0; 3];
-    for (k, p) in parts.iter().enumerate() {
-        f[k] = p.parse().map_err(|_| {
-            Error::config(
-                format!("--friction ({})", PairKind::ALL[k].name()),
-                format!("`{p}` is not a number"),
-            )
-        })?;
-        crate::contact::validate_friction(
-            &format!("--friction ({})", PairKind::ALL[k].name()),
-            f[k],
-        )?;
-    }
-    Ok(f)
+/// Parses `f_ss,f_sb,f_sw` (see [`Friction`]'s `FromStr`).
+pub fn parse_friction(text: &str) -> Result<Friction> {
+    text.parse()
 }
 
 /// One row of `flumecal contact`.
@@ -88,7 +68,7 @@ pub fn contact_rows(scene: &Scene) -> (Vec<ContactRow>, f64) {
     let weight = scene.sphere_mass() * crate::flume::GRAVITY;
     let rows = table
         .kinds
-        .iter()
+        .values()
         .map(|p| ContactRow {
             kind: p.kind,
             normal_stiffness: p.normal_stiffness,
@@ -350,13 +330,13 @@ pub fn trajectories(
 pub fn forward_scene(
     scene: Option<&Path>,
     angle: Option<f64>,
-    friction: Option<&str>,
+    friction: Option<Friction>,
     report: Option<&Path>,
 ) -> Result<Scene> {
     let Some(report) = report else {
         let scene = load_scene(scene, angle)?;
         return match friction {
-            Some(f) => scene.with_friction(parse_friction(f)?),
+            Some(f) => scene.with_friction(f),
             None => Ok(scene),
         };
     };

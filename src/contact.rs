@@ -116,6 +116,111 @@ impl PairKind {
     }
 }
 
+/// One value per pair kind, indexed by [`PairKind`] (`values[PairKind::SphereBase]`), in the
+/// order sphere-sphere, sphere-base, sphere-wall; serialised as that array.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct PerKind<T>(pub [T; 3]);
+
+impl<T> PerKind<T> {
+    /// The values for sphere-sphere, sphere-base and sphere-wall contacts.
+    pub const fn new(sphere_sphere: T, sphere_base: T, sphere_wall: T) -> Self {
+        PerKind([sphere_sphere, sphere_base, sphere_wall])
+    }
+
+    /// Applies `f` to each value, in [`PairKind::ALL`] order.
+    pub fn map<U>(self, f: impl FnMut(T) -> U) -> PerKind<U> {
+        PerKind(self.0.map(f))
+    }
+
+    /// Each kind with its value, in [`PairKind::ALL`] order.
+    pub fn iter(&self) -> impl Iterator<Item = (PairKind, &T)> {
+        PairKind::ALL.into_iter().zip(self.0.iter())
+    }
+
+    /// Each kind with its value, mutably.
+    pub fn iter_mut(&mut self) -> impl Iterator<Item = (PairKind, &mut T)> {
+        PairKind::ALL.into_iter().zip(self.0.iter_mut())
+    }
+
+    /// The values in [`PairKind::ALL`] order.
+    pub fn values(&self) -> impl Iterator<Item = &T> {
+        self.0.iter()
+    }
+}
+
+impl<T> std::ops::Index<PairKind> for PerKind<T> {
+    type Output = T;
+    fn index(&self, kind: PairKind) -> &T {
+        &self.0[kind.index()]
+    }
+}
+
+impl<T> std::ops::IndexMut<PairKind> for PerKind<T> {
+    fn index_mut(&mut self, kind: PairKind) -> &mut T {
+        &mut self.0[kind.index()]
+    }
+}
+
+impl<T> From<[T; 3]> for PerKind<T> {
+    fn from(values: [T; 3]) -> Self {
+        PerKind(values)
+    }
+}
+
+impl<T> From<PerKind<T>> for [T; 3] {
+    fn from(values: PerKind<T>) -> Self {
+        values.0
+    }
+}
+
+/// The friction coefficients (f_ss, f_sb, f_sw) of the three pair kinds (-).
+pub type Friction = PerKind<f64>;
+
+impl Friction {
+    /// Checks each coefficient with [`validate_friction`]; `field` prefixes the field names,
+    /// as in `field.sphere_base`.
+    pub fn validate(&self, field: &str) -> crate::Result<()> {
+        for (kind, f) in self.iter() {
+            validate_friction(&format!("{field}.{}", kind.name()), *f)?;
+        }
+        Ok(())
+    }
+}
+
+impl std::fmt::Display for PerKind<f64> {
+    /// `f_ss = 0.25, f_sb = 0.2, f_sw = 0.1`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [ss, sb, sw] = self.0;
+        write!(f, "f_ss = {ss}, f_sb = {sb}, f_sw = {sw}")
+    }
+}
+
+impl std::str::FromStr for PerKind<f64> {
+    type Err = crate::Error;
+
+    /// Parses `f_ss,f_sb,f_sw`, each a friction coefficient in [0, [`MAX_FRICTION`]]; errors
+    /// name `--friction` and the kind.
+    fn from_str(text: &str) -> crate::Result<Self> {
+        let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+        if parts.len() != 3 {
+            return Err(crate::Error::config(
+                "--friction",
+                format!("`{text}` must be three numbers f_ss,f_sb,f_sw"),
+            ));
+        }
+        let mut f = PerKind([0.0; 3]);
+        for (kind, p) in PairKind::ALL.into_iter().zip(parts) {
+            let field = format!("--friction ({})", kind.name());
+            f[kind] = p
+                .parse()
+                .map_err(|_| crate::Error::config(&field, format!("`{p}` is not a number")))?;
+            validate_friction(&field, f[kind])?;
+        }
+        Ok(f)
+    }
+}
+
 /// How the tangential spring stiffness is set.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "model", rename_all = "snake_case", deny_unknown_fields)]
@@ -424,11 +529,11 @@ pub fn cbrt_guess(x: f64) -> f64 {
     f64::from_bits((q << 11).wrapping_add(CBRT_MAGIC))
 }
 
-/// The derived constants of all three pair kinds, indexed by [`PairKind::index`].
+/// The derived constants of all three pair kinds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ContactTable {
     /// sphere-sphere, sphere-base, sphere-wall.
-    pub kinds: [PairParams; 3],
+    pub kinds: PerKind<PairParams>,
 }
 
 impl ContactTable {
@@ -441,39 +546,34 @@ impl ContactTable {
         base: &Material,
         wall: &Material,
         radius: f64,
-        inputs: [PairInput; 3],
+        inputs: impl Into<PerKind<PairInput>>,
     ) -> Self {
-        let partner = [sphere, base, wall];
-        let kinds = [0, 1, 2].map(|k| {
-            PairParams::derive(
-                PairKind::ALL[k],
-                model,
-                sphere,
-                partner[k],
-                radius,
-                &inputs[k],
-            )
+        let inputs = inputs.into();
+        let partner = PerKind::new(sphere, base, wall);
+        let kinds = PerKind(PairKind::ALL).map(|kind| {
+            PairParams::derive(kind, model, sphere, partner[kind], radius, &inputs[kind])
         });
         ContactTable { kinds }
     }
 
     /// The constants of one kind.
     pub fn get(&self, kind: PairKind) -> &PairParams {
-        &self.kinds[kind.index()]
+        &self.kinds[kind]
     }
 
     /// Shortest contact duration over the kinds (s).
     pub fn shortest_contact_time(&self) -> f64 {
         self.kinds
-            .iter()
+            .values()
             .map(|p| p.contact_time)
             .fold(f64::INFINITY, f64::min)
     }
 
     /// Replaces the three friction coefficients (f_ss, f_sb, f_sw).
-    pub fn with_friction(mut self, friction: [f64; 3]) -> Self {
-        for (p, f) in self.kinds.iter_mut().zip(friction) {
-            p.friction = f;
+    pub fn with_friction(mut self, friction: impl Into<Friction>) -> Self {
+        let friction = friction.into();
+        for (kind, p) in self.kinds.iter_mut() {
+            p.friction = friction[kind];
         }
         self
     }
@@ -482,6 +582,34 @@ impl ContactTable {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn per_kind_values_are_indexed_by_kind_and_written_as_an_array() {
+        let f: Friction = "0.25, 0.2,0.1".parse().unwrap();
+        assert_eq!(f[PairKind::SphereSphere], 0.25);
+        assert_eq!(f[PairKind::SphereBase], 0.2);
+        assert_eq!(f[PairKind::SphereWall], 0.1);
+        assert_eq!(f.to_string(), "f_ss = 0.25, f_sb = 0.2, f_sw = 0.1");
+        // JSON (report.json, the API) keeps the array [f_ss, f_sb, f_sw]
+        let json = serde_json::to_string(&f).unwrap();
+        assert_eq!(json, "[0.25,0.2,0.1]");
+        assert_eq!(serde_json::from_str::<Friction>(&json).unwrap(), f);
+        // errors name the option and, for a value, the kind
+        let e = "0.25,0.2".parse::<Friction>().unwrap_err().to_string();
+        assert!(
+            e.contains("--friction") && e.contains("three numbers"),
+            "{e}"
+        );
+        let e = "0.25,x,0.1".parse::<Friction>().unwrap_err().to_string();
+        assert!(
+            e.contains("sphere_base") && e.contains("not a number"),
+            "{e}"
+        );
+        let e = "0.25,0.2,2.5".parse::<Friction>().unwrap_err().to_string();
+        assert!(e.contains("sphere_wall") && e.contains("[0, 2]"), "{e}");
+        let e = f.map(|v| -v).validate("bounds").unwrap_err().to_string();
+        assert!(e.contains("bounds.sphere_sphere"), "{e}");
+    }
 
     #[test]
     fn physics_md_example_glass_tau_50us() {

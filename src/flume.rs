@@ -5,7 +5,7 @@
 //! base, y normal to the base, z across the width; gravity g (sin theta, -cos theta, 0).
 
 use crate::contact::{
-    validate_friction, ContactModel, ContactTable, Material, PairInput, PairKind,
+    ContactModel, ContactTable, Friction, Material, PairInput, PairKind, PerKind,
 };
 use crate::engine::{EngineSettings, Wall};
 use crate::error::{Error, Result};
@@ -201,21 +201,22 @@ impl From<PairsPatch> for Pairs {
 }
 
 impl Pairs {
-    /// The three inputs in the order sphere-sphere, sphere-base, sphere-wall.
-    pub fn as_array(&self) -> [PairInput; 3] {
-        [self.sphere_sphere, self.sphere_base, self.sphere_wall]
+    /// The three inputs, per pair kind.
+    pub fn per_kind(&self) -> PerKind<PairInput> {
+        PerKind::new(self.sphere_sphere, self.sphere_base, self.sphere_wall)
     }
 
     /// The friction coefficients (f_ss, f_sb, f_sw).
-    pub fn friction(&self) -> [f64; 3] {
-        self.as_array().map(|p| p.friction)
+    pub fn friction(&self) -> Friction {
+        self.per_kind().map(|p| p.friction)
     }
 
     /// Replaces the friction coefficients (f_ss, f_sb, f_sw).
-    pub fn set_friction(&mut self, f: [f64; 3]) {
-        self.sphere_sphere.friction = f[0];
-        self.sphere_base.friction = f[1];
-        self.sphere_wall.friction = f[2];
+    pub fn set_friction(&mut self, f: impl Into<Friction>) {
+        let f = f.into();
+        self.sphere_sphere.friction = f[PairKind::SphereSphere];
+        self.sphere_base.friction = f[PairKind::SphereBase];
+        self.sphere_wall.friction = f[PairKind::SphereWall];
     }
 }
 
@@ -416,10 +417,9 @@ impl Scene {
     }
 
     /// Replaces the friction coefficients (f_ss, f_sb, f_sw) after checking their range.
-    pub fn with_friction(mut self, friction: [f64; 3]) -> Result<Self> {
-        for (k, f) in friction.iter().enumerate() {
-            validate_friction(&format!("friction.{}", PairKind::ALL[k].name()), *f)?;
-        }
+    pub fn with_friction(mut self, friction: impl Into<Friction>) -> Result<Self> {
+        let friction = friction.into();
+        friction.validate("friction")?;
         self.pairs.set_friction(friction);
         Ok(self)
     }
@@ -432,7 +432,7 @@ impl Scene {
             &self.materials.base,
             &self.materials.wall,
             self.radius(),
-            self.pairs.as_array(),
+            self.pairs.per_kind(),
         )
     }
 

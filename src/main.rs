@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use flumecal::commands;
+use flumecal::contact::Friction;
 use flumecal::error::exit_code;
 use flumecal::measure::{profiles::ProfileSettings, trajectories::TrajectorySettings};
 use flumecal::simulate::ForwardOptions;
@@ -64,9 +65,9 @@ enum Command {
         /// Packing CSV (from `fill` or `import-lammps`).
         #[arg(long)]
         packing: PathBuf,
-        /// Friction f_ss,f_sb,f_sw.
-        #[arg(long, conflicts_with = "report")]
-        friction: Option<String>,
+        /// Friction f_ss,f_sb,f_sw, each in [0, 2].
+        #[arg(long, conflicts_with = "report", value_parser = commands::parse_friction)]
+        friction: Option<Friction>,
         /// Take the scene and friction from a calibration report.json (`--scene` overrides
         /// its scene; `--angle` chooses among its angles).
         #[arg(long)]
@@ -252,12 +253,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             quiet,
         } => {
             commands::use_threads(threads)?;
-            let scene = commands::forward_scene(
-                scene.as_deref(),
-                angle,
-                friction.as_deref(),
-                report.as_deref(),
-            )?;
+            let scene =
+                commands::forward_scene(scene.as_deref(), angle, friction, report.as_deref())?;
             let options = ForwardOptions {
                 until,
                 sample_interval,
@@ -279,10 +276,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             } else {
                 ""
             };
-            eprintln!(
-                "friction: f_ss = {}, f_sb = {}, f_sw = {} ({source}{advice})",
-                f[0], f[1], f[2]
-            );
+            eprintln!("friction: {f} ({source}{advice})");
             if let Some(w) = commands::packing_angle_warning(&packing, &scene) {
                 eprintln!("warning: {w}");
             }

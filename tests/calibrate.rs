@@ -4,6 +4,7 @@
 use flumecal::calibrate::config::{Bounds, CalibrationConfig, Search, Target};
 use flumecal::calibrate::runner::{Job, LocalPool, RunObserver, RunResult, Runner};
 use flumecal::calibrate::{calibrate, Stage};
+use flumecal::contact::PairKind;
 use flumecal::flume::Scene;
 use flumecal::packing;
 use flumecal::simulate::{self, AreaProbe};
@@ -88,7 +89,7 @@ fn twin_experiment_recovers_f_ss_within_0_05_and_bounds_f_sb_from_below() {
     let out = fixture().join("twin");
     let runner = LocalPool::new(0).unwrap();
     let r = calibrate(config(search, bounds), &out, &runner, true).unwrap();
-    let f = r.best.friction;
+    let f = r.best.friction.0;
     assert!(
         (f[0] - TRUTH[0]).abs() < 0.05,
         "f_ss = {} (true {})",
@@ -183,7 +184,7 @@ fn blown_up_candidates_are_recorded_as_failed_and_the_calibration_finishes() {
         search.failure_penalty * ANGLES.len() as f64
     );
     assert!(failed[0].errors[0].contains("numerical failure"));
-    assert_eq!(r.best.friction[0], 0.2);
+    assert_eq!(r.best.friction[PairKind::SphereSphere], 0.2);
 }
 
 #[test]
@@ -386,7 +387,7 @@ fn observables_measured_in_memory_equal_those_of_a_forward_runs_frames() {
     let runner = LocalPool::new(0).unwrap();
     let r = calibrate(cfg.clone(), &dir.join("calib"), &runner, true).unwrap();
     let e = &r.evaluations[0];
-    assert_eq!(e.friction, TRUTH);
+    assert_eq!(e.friction, TRUTH.into());
     let c = &r.best.contributions;
     let names: Vec<&str> = c.iter().map(|c| c.observable.name()).collect();
     assert_eq!(names, ["area", "profiles", "tracers", "front"]);

@@ -99,7 +99,7 @@ fn our_tasks() -> Vec<(String, String)> {
 fn objectives(r: &flumecal::calibrate::Report) -> Vec<(u64, [u64; 3])> {
     r.evaluations
         .iter()
-        .map(|e| (e.objective.to_bits(), e.friction.map(f64::to_bits)))
+        .map(|e| (e.objective.to_bits(), e.friction.0.map(f64::to_bits)))
         .collect()
 }
 

@@ -302,7 +302,12 @@ fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Pac
     Ok(all)
 }
 
-fn scene_for(cfg: &CalibrationConfig, angle: f64, friction: [f64; 3]) -> crate::flume::Scene {
+/// The configuration's scene at `angle` (degrees) with `friction`.
+fn scene_for(
+    cfg: &CalibrationConfig,
+    angle: f64,
+    friction: impl Into<crate::contact::Friction>,
+) -> crate::flume::Scene {
     let mut s = cfg.scene.clone();
     s.angle = angle;
     s.pairs.set_friction(friction);
@@ -352,7 +357,7 @@ impl Evaluation {
     /// As a strategy sees it.
     pub fn trial(&self) -> Trial {
         Trial {
-            friction: self.friction,
+            friction: self.friction.into(),
             objective: self.objective,
             stopped_early: self.stopped_early,
             failed: self.failed,
@@ -419,7 +424,7 @@ impl Calibration<'_> {
             if let Some(e) = self
                 .evaluations
                 .iter()
-                .find(|e| e.friction == *f && e.seed == seed && !e.stopped_early)
+                .find(|e| e.friction.0 == *f && e.seed == seed && !e.stopped_early)
             {
                 return Ok(vec![e.clone()]);
             }
@@ -482,7 +487,7 @@ impl Calibration<'_> {
             let mut e = Evaluation {
                 index: self.evaluations.len() + 1,
                 stage,
-                friction: *f,
+                friction: (*f).into(),
                 seed,
                 objective: 0.0,
                 per_target: Vec::new(),
@@ -542,7 +547,7 @@ impl Calibration<'_> {
             self.progress.bar.set_message(format!(
                 "best RMS {:.4} at {}",
                 b.objective.sqrt(),
-                label(b.friction)
+                label(b.friction.0)
             ));
         }
         Ok(out)
@@ -601,7 +606,7 @@ impl Calibration<'_> {
             .collect();
         let mut objectives = vec![best.objective];
         for g in 1..self.groups() {
-            let e = self.evaluate_on(&[best.friction], g, f64::INFINITY, Stage::Repeat)?;
+            let e = self.evaluate_on(&[best.friction.0], g, f64::INFINITY, Stage::Repeat)?;
             objectives.push(e[0].objective);
         }
         let n = objectives.len() as f64;
@@ -711,14 +716,14 @@ impl Calibration<'_> {
             .iter()
             .filter(|e| !e.failed && !e.stopped_early && (e.stage == Stage::Repeat || ensemble > 1))
         {
-            if !repeated.contains(&e.friction) {
-                repeated.push(e.friction);
+            if !repeated.contains(&e.friction.0) {
+                repeated.push(e.friction.0);
             }
         }
         let mut models = Vec::new();
         for (t, (target, curve)) in cfg.targets.iter().zip(&self.prepared.curves).enumerate() {
             let obs = &self.prepared.observations[t];
-            let best_run = self.stored_group(best.friction, 0, t)?;
+            let best_run = self.stored_group(best.friction.0, 0, t)?;
             for (slot, kind) in objective::ALL.into_iter().enumerate() {
                 let measured: Vec<f64> = match kind {
                     Observable::Area => curve.ratios.clone(),
@@ -794,7 +799,7 @@ impl Calibration<'_> {
             .iter()
             .filter(|e| !e.stopped_early)
             .map(|e| Trial {
-                friction: e.friction,
+                friction: e.friction.0,
                 // 1 + M: the surrogate models ln(1 + M) (see `posterior`)
                 objective: 1.0
                     + models

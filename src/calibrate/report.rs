@@ -26,7 +26,7 @@ pub struct Evaluation {
     /// Stage.
     pub stage: Stage,
     /// (f_ss, f_sb, f_sw).
-    pub friction: [f64; 3],
+    pub friction: crate::contact::Friction,
     /// Packing seed.
     pub seed: u64,
     /// Objective: sum over targets of the mean square difference (a lower bound when
@@ -90,7 +90,7 @@ pub struct Identifiability {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Best {
     /// (f_ss, f_sb, f_sw).
-    pub friction: [f64; 3],
+    pub friction: crate::contact::Friction,
     /// Objective on the common packing.
     pub objective: f64,
     /// Its square root (-): the RMS difference of A/A0 when A(t) is the only observable.
@@ -217,8 +217,8 @@ impl Calibration<'_> {
         let mut ranges = [[f64::INFINITY, f64::NEG_INFINITY]; 3];
         for e in &near {
             for k in 0..3 {
-                ranges[k][0] = ranges[k][0].min(e.friction[k]);
-                ranges[k][1] = ranges[k][1].max(e.friction[k]);
+                ranges[k][0] = ranges[k][0].min(e.friction.0[k]);
+                ranges[k][1] = ranges[k][1].max(e.friction.0[k]);
             }
         }
         let relative = [0, 1, 2].map(|k| {
@@ -346,7 +346,7 @@ impl Calibration<'_> {
                 &sample.resample(1500),
                 bounds,
                 p,
-                best.friction,
+                best.friction.0,
             )?;
         }
         Ok(report)
@@ -374,7 +374,7 @@ impl Calibration<'_> {
             let curves: Vec<Vec<f64>> = (0..self.groups())
                 .filter_map(|g| {
                     values_of(
-                        &self.stored_group(report.best.friction, g, t)?,
+                        &self.stored_group(report.best.friction.0, g, t)?,
                         Observable::Area,
                     )
                 })
@@ -411,13 +411,13 @@ impl Calibration<'_> {
                 &format!(
                     "{} deg: best fit {} (band: {} packing seeds)",
                     target.angle,
-                    label(report.best.friction),
+                    label(report.best.friction.0),
                     curves.len()
                 ),
             )?;
         }
         for t in 0..cfg.targets.len() {
-            self.plot_observables(t, report.best.friction)?;
+            self.plot_observables(t, report.best.friction.0)?;
         }
         let points: Vec<crate::plot::ObjectivePoint> = report
             .evaluations
@@ -511,7 +511,7 @@ pub fn summary_text(r: &Report) -> String {
     let f = r.best.friction;
     let mut s = format!(
         "best friction: f_ss = {:.4}, f_sb = {:.4}, f_sw = {:.4}\nRMS of A/A0: {:.5} (objective {:.3e}); mean over {} packing seeds {:.3e}\nnoise floor (spread over seeds): {:.3e} (std {:.3e})\n",
-        f[0], f[1], f[2], r.best.rms, r.best.objective, r.noise_floor.seeds.len(), r.noise_floor.mean, r.noise_floor.spread, r.noise_floor.std
+        f.0[0], f.0[1], f.0[2], r.best.rms, r.best.objective, r.noise_floor.seeds.len(), r.noise_floor.mean, r.noise_floor.spread, r.noise_floor.std
     );
     if r.best
         .contributions

@@ -17,6 +17,7 @@
 
 use crate::calibrate::config::CalibrationConfig;
 use crate::calibrate::{Evaluation, Listener, Stage};
+use crate::contact::Friction;
 use crate::error::{Error, Result};
 use crate::io;
 use axum::body::Bytes;
@@ -76,7 +77,7 @@ pub enum CalibrationState {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BestSoFar {
     /// (f_ss, f_sb, f_sw).
-    pub friction: [f64; 3],
+    pub friction: Friction,
     /// RMS of A/A0 (square root of the objective).
     pub rms: f64,
 }
@@ -650,7 +651,7 @@ pub struct SimulationStatus {
     /// `"running"`, `"done"` or `"failed"`.
     pub state: String,
     /// (f_ss, f_sb, f_sw) it ran with.
-    pub friction: [f64; 3],
+    pub friction: Friction,
     /// Tilt (degrees).
     pub angle: f64,
     /// End time (s).
