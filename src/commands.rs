@@ -340,18 +340,59 @@ pub fn forward_scene(
             None => Ok(scene),
         };
     };
-    let value = read_report(report)?;
-    let best = best_friction(report, &value)?;
-    let angle = report_angle(report, &value, angle)?;
+    let parsed = read_report(report)?;
+    let best = parsed
+        .best
+        .ok_or_else(|| {
+            Error::input(
+                report,
+                0,
+                "best.friction",
+                "missing: is this a flumecal calibration report.json?",
+            )
+        })?
+        .friction;
+    let angle = report_angle(report, &parsed.config, angle)?;
     let scene = match scene {
         Some(path) => load_scene(Some(path), angle)?,
-        None => scene_of_report(report, &value, angle)?,
+        None => scene_of_report(report, parsed.config, angle)?,
     };
     scene.with_friction(best)
 }
 
-/// A calibration report.json, parsed.
-fn read_report(path: &Path) -> Result<serde_json::Value> {
+/// The parts of a calibration report.json that a forward run reads, typed (a report's other
+/// fields are ignored, so any version's report with these fields is read).
+#[derive(Debug, serde::Deserialize)]
+struct ForwardReport {
+    /// The best fit.
+    best: Option<ForwardBest>,
+    /// The configuration it was calibrated with.
+    config: Option<ForwardConfig>,
+}
+
+/// `best` of a report: its friction, three numbers f_ss, f_sb, f_sw.
+#[derive(Debug, serde::Deserialize)]
+struct ForwardBest {
+    friction: Friction,
+}
+
+/// `config` of a report: the calibrated angles and the scene.
+#[derive(Debug, serde::Deserialize)]
+struct ForwardConfig {
+    #[serde(default)]
+    targets: Vec<ForwardTarget>,
+    /// Read as a [`Scene`] when it is needed, so that its errors name `config.scene`.
+    scene: Option<serde_json::Value>,
+}
+
+/// One target of a report's config: its angle (degrees).
+#[derive(Debug, serde::Deserialize)]
+struct ForwardTarget {
+    angle: f64,
+}
+
+/// A calibration report.json, parsed as far as a forward run needs it.
+fn read_report(path: &Path) -> Result<ForwardReport> {
     let text = crate::io::read_text(path)?;
     serde_json::from_str(&text).map_err(|e| Error::input(path, e.line(), "report", e.to_string()))
 }
@@ -360,14 +401,13 @@ fn read_report(path: &Path) -> Result<serde_json::Value> {
 /// calibrated angle (None when it lists none); several without `--angle` are an error.
 fn report_angle(
     path: &Path,
-    report: &serde_json::Value,
+    config: &Option<ForwardConfig>,
     angle: Option<f64>,
 ) -> Result<Option<f64>> {
-    let angles: Vec<f64> = report
-        .pointer("/config/targets")
-        .and_then(|t| t.as_array())
-        .map(|t| t.iter().filter_map(|t| t["angle"].as_f64()).collect())
-        .unwrap_or_default();
+    let angles: Vec<f64> = config
+        .iter()
+        .flat_map(|c| c.targets.iter().map(|t| t.angle))
+        .collect();
     match (angle, angles.as_slice()) {
         (Some(a), _) => Ok(Some(a)),
         (None, []) => Ok(None),
@@ -387,8 +427,12 @@ fn report_angle(
 }
 
 /// The scene a calibration report.json was calibrated on, at `angle` (or its own).
-fn scene_of_report(path: &Path, report: &serde_json::Value, angle: Option<f64>) -> Result<Scene> {
-    let scene = report.pointer("/config/scene").cloned().ok_or_else(|| {
+fn scene_of_report(
+    path: &Path,
+    config: Option<ForwardConfig>,
+    angle: Option<f64>,
+) -> Result<Scene> {
+    let scene = config.and_then(|c| c.scene).ok_or_else(|| {
         Error::input(
             path,
             0,
@@ -404,31 +448,6 @@ fn scene_of_report(path: &Path, report: &serde_json::Value, angle: Option<f64>) 
     }
     scene.validate()?;
     Ok(scene)
-}
-
-/// The best friction (f_ss, f_sb, f_sw) of the calibration report `report` read from `path`.
-fn best_friction(path: &Path, report: &serde_json::Value) -> Result<[f64; 3]> {
-    let best = report
-        .pointer("/best/friction")
-        .and_then(|v| v.as_array())
-        .ok_or_else(|| {
-            Error::input(
-                path,
-                0,
-                "best.friction",
-                "missing: is this a flumecal calibration report.json?",
-            )
-        })?;
-    let f: Vec<f64> = best.iter().filter_map(|v| v.as_f64()).collect();
-    if f.len() != 3 {
-        return Err(Error::input(
-            path,
-            0,
-            "best.friction",
-            "must hold three numbers f_ss, f_sb, f_sw",
-        ));
-    }
-    Ok([f[0], f[1], f[2]])
 }
 
 /// Command-line settings that override a calibration config's (`calibrate`'s flags).

@@ -10,6 +10,32 @@
 //! Within a pass, members may hand pieces of an array to each other: [`Shared`] lends pieces
 //! of a slice, [`Handover`] tells the members waiting on a piece that its writer is done, and
 //! [`Claims`] lets a member that has run out of work take chunks of another's.
+//!
+//! # Soundness
+//!
+//! Two things here are unsafe, and this is the argument for them (Miri needs a nightly
+//! toolchain and loom a build of these atomics behind its own types, neither of which this
+//! project's machines have; the tests below run the protocol on real threads instead).
+//!
+//! - **The task's erased lifetime.** [`run`] stores a pointer to a task that lives only for
+//!   the call, with its lifetime erased, where the helpers read it. `run` does not return,
+//!   not even by a panic of the leader's own part (caught, then resumed after the wait),
+//!   before every helper has counted itself done with the pass (an Acquire load that sees
+//!   their Release increments); a helper reads the pointer only after it has seen the pass
+//!   begin and calls it only before it counts itself done. So no helper uses the pointer
+//!   after the task is gone. A helper's panic is caught in the helper, counted, and re-raised
+//!   in the leader after the wait (`a_panicking_helper_fails_its_pass_and_the_team_goes_on`).
+//! - **The hand-written `Sync` for the team and for [`Shared`].** The team's one non-`Sync`
+//!   field, the task slot, is written by the leader only between passes (after the wait,
+//!   before the Release that starts the next) and read by helpers only within a pass: writes
+//!   and reads never overlap (`every_member_runs_every_pass_once_with_that_pass_task` runs
+//!   many short passes, each with its own task). [`Shared`] hands out what a `&mut [T]` would:
+//!   its unsafe methods' contract is that a piece is written by one thread at a time, and the
+//!   passes order their borrows by [`Handover`] (Release when a writer is done, Acquire before
+//!   a reader starts) and [`Claims`] (each item claimed once,
+//!   `claims_from_both_ends_take_every_item_once`). The engine's own tests check the outcome
+//!   on top: every result bit-identical on one to four threads and with a member held back
+//!   (`tests/engine.rs`).
 
 use std::cell::{Cell, UnsafeCell};
 use std::marker::PhantomData;
