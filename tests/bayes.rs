@@ -113,6 +113,15 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
         }
     }
     assert!(out.join("posterior.svg").exists() && out.join("best.svg").exists());
+    // the summary gives the likelihood's sigma of each observable, with its two parts
+    let text = flumecal::calibrate::summary_text(&r);
+    let noise = &p.noise[0];
+    assert!(
+        text.contains("likelihood noise")
+            && text.contains(&format!("sigma {:.4}", noise.sigma))
+            && text.contains(&format!("measurement {:.4}", noise.measurement_sigma)),
+        "{text}"
+    );
     let log = r.search_log.as_ref().unwrap();
     assert!(!log.batches.is_empty() && !log.stopped_by.is_empty());
 

@@ -423,6 +423,20 @@ fn observables_measured_in_memory_equal_those_of_a_forward_runs_frames() {
         text.contains("profiles") && text.contains("RMS/sigma"),
         "{text}"
     );
+    // a rerun reuses every stored run and gives the bits the fresh runs gave: the running sum
+    // of a run and that of a stored one are one computation
+    let again = calibrate(cfg.clone(), &dir.join("off"), &runner, true).unwrap();
+    assert_eq!(again.reused, again.evaluations.len());
+    let bits = |r: &flumecal::calibrate::Report| -> Vec<(u64, Vec<u64>)> {
+        r.evaluations
+            .iter()
+            .map(|e| {
+                let per: Vec<u64> = e.per_target.iter().map(|v| v.to_bits()).collect();
+                (e.objective.to_bits(), per)
+            })
+            .collect()
+    };
+    assert_eq!(bits(&again), bits(&r));
 
     // A front time past the run's end (the A(t) curve ends at 0.5 s) is named as such.
     let late = dir.join("late_front.csv");

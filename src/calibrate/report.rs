@@ -577,6 +577,24 @@ pub fn summary_text(r: &Report) -> String {
                 p.poorly_determined.join(", ")
             );
         }
+        if !p.noise.is_empty() {
+            s += "  likelihood noise (measurement and packing sigma together; correlated \
+                  residuals counted as fewer points):\n";
+        }
+        for n in &p.noise {
+            s += &format!(
+                "    {} deg {:<8} sigma {:.4} {:<3} (measurement {:.4}, packing {:.4})  {:.1} effective of {} points  best RMS/sigma {:.2}\n",
+                n.angle,
+                n.observable.name(),
+                n.sigma,
+                n.observable.unit(),
+                n.measurement_sigma,
+                n.packing_sigma,
+                n.effective_points,
+                n.points,
+                n.best_rms / n.sigma
+            );
+        }
     }
     if let Some(log) = &r.search_log {
         s += &format!("search ended: {}\n", log.stopped_by);

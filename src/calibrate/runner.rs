@@ -136,21 +136,19 @@ pub fn execute(job: &Job) -> RunResult {
         let mut sim = simulate::start(&job.scene, &job.packing)?;
         let mut probe = AreaProbe::new(&job.scene, &sim);
         let events = merge_times(&job.times, recorder.events());
-        let mut area_sse = 0.0;
         let r = simulate::drive(&mut sim, &events, |sim, t| {
             let k = simulated.len();
             if job.times.get(k).is_some_and(|&a| same_time(a, t)) {
-                let s = probe.sample(sim);
-                area_sse += (s.area_ratio - job.measured[k]).powi(2);
-                simulated.push(s.area_ratio);
+                simulated.push(probe.sample(sim).area_ratio);
             }
             if recorder.wants(t) {
                 let mut frame = simulate::frame_of(sim);
                 frame.time = t;
                 recorder.record(t, &frame)?;
             }
-            // A(t) alone: + 0.0, the sum of A/A0 exactly
-            sse = area_sse + recorder.weighted_sse(job.weights);
+            // the running sum as a stored run's is computed (`RunResult::answer`), in the same
+            // order, so that a fresh run and a reused one give the same bits
+            sse = job.weighted_sse(&simulated, &recorder.simulated);
             if sse > job.stop_above {
                 stopped = simulated.len() < job.times.len() || !recorder.done();
                 return Ok(Flow::Stop);
