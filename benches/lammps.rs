@@ -114,8 +114,9 @@ fn hooke(kind: PairKind, effective_mass: f64, gamma_n: f64, xgt: f64) -> PairPar
     }
 }
 
-/// A number from the environment variable `name`, or `default` when it is not set.
-fn env_number(name: &str, default: f64) -> f64 {
+/// A number from the environment variable `name`, or `default` when it is not set; a value
+/// that does not parse stops the bench naming it.
+fn env_number<T: std::str::FromStr>(name: &str, default: T) -> T {
     match std::env::var(name) {
         Ok(text) => text
             .parse()
@@ -128,8 +129,7 @@ fn scene(dir: &Path, skin_fraction: f64) -> Simulation {
     let mut particles = read_data(&dir.join("settled.data"));
     let perturb = env_number("FLUMECAL_LAMMPS_PERTURB", 0.0);
     if perturb > 0.0 {
-        let mut rng =
-            flumecal::rng::SplitMix64::new(env_number("FLUMECAL_LAMMPS_SEED", 1.0) as u64);
+        let mut rng = flumecal::rng::SplitMix64::new(env_number("FLUMECAL_LAMMPS_SEED", 1u64));
         for x in particles.position.iter_mut() {
             for c in x.iter_mut() {
                 *c += perturb * (2.0 * rng.uniform() - 1.0);
@@ -252,18 +252,12 @@ fn main() {
     let dir = std::env::var("FLUMECAL_LAMMPS_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/lammps-peer"));
-    let t_end: f64 = std::env::var("FLUMECAL_LAMMPS_TEND")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0.2);
-    let threads: usize = std::env::var("FLUMECAL_THREADS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1);
-    let skin: f64 = std::env::var("FLUMECAL_LAMMPS_SKIN")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(EngineSettings::default().skin_fraction);
+    let t_end: f64 = env_number("FLUMECAL_LAMMPS_TEND", 0.2);
+    let threads: usize = env_number("FLUMECAL_THREADS", 1);
+    let skin: f64 = env_number(
+        "FLUMECAL_LAMMPS_SKIN",
+        EngineSettings::default().skin_fraction,
+    );
     if let Ok(t) = std::env::var("FLUMECAL_INTERLEAVE") {
         let threads = t.parse().expect("FLUMECAL_INTERLEAVE: a thread count");
         interleaved(&dir, skin, t_end, threads);

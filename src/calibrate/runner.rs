@@ -11,7 +11,7 @@
 use crate::error::{Error, Result};
 use crate::flume::Scene;
 use crate::io;
-use crate::measure::observables::{Observable, Observations, Recorder, Simulated};
+use crate::measure::observables::{Observations, Recorder, Simulated};
 use crate::packing::Packing;
 use crate::simulate::{self, AreaProbe, Flow};
 use serde::{Deserialize, Serialize};
@@ -61,13 +61,8 @@ impl Job {
     /// The running sum of a run's simulated values: squared differences of A/A0 plus the
     /// weighted ones of the other observables.
     pub fn weighted_sse(&self, simulated: &[f64], observed: &Simulated) -> f64 {
-        let mut sse = self.sse(simulated);
-        for (k, w) in Observable::EXTRA.into_iter().zip(self.weights) {
-            if w != 0.0 {
-                sse += w * self.observations.sse(k, observed.of(k));
-            }
-        }
-        sse
+        self.observations
+            .add_weighted_sse(self.sse(simulated), observed, self.weights)
     }
 
     /// Sum of squared differences of `simulated` (a prefix of the sample times) to the

@@ -55,14 +55,6 @@ impl Observable {
             Observable::Tracers | Observable::Front => "m",
         }
     }
-
-    fn slot(self) -> usize {
-        match self {
-            Observable::Area | Observable::Profiles => 0,
-            Observable::Tracers => 1,
-            Observable::Front => 2,
-        }
-    }
 }
 
 /// The measurements of one angle beyond A(t), and how a run measures them.
@@ -251,6 +243,20 @@ impl Observations {
         self.events().last().copied().unwrap_or(0.0)
     }
 
+    /// `start` plus, observable by observable in [`Observable::EXTRA`] order, `weights[k]`
+    /// times its squared residuals known so far in `simulated` (observables of weight 0 left
+    /// out): the running sum of a calibration run after its A(t) part, one computation for a
+    /// run in progress and a stored one.
+    pub fn add_weighted_sse(&self, start: f64, simulated: &Simulated, weights: [f64; 3]) -> f64 {
+        let mut sse = start;
+        for (k, w) in Observable::EXTRA.into_iter().zip(weights) {
+            if w != 0.0 {
+                sse += w * self.sse(k, simulated.of(k));
+            }
+        }
+        sse
+    }
+
     /// Sum of squared residuals of `kind` over the simulated values known so far.
     pub fn sse(&self, kind: Observable, simulated: &[Option<f64>]) -> f64 {
         self.measured(kind)
@@ -347,22 +353,6 @@ impl<'a> Recorder<'a> {
     /// True when every event has been recorded.
     pub fn done(&self) -> bool {
         self.seen == self.events.len()
-    }
-
-    /// Sum over observables of `weights[k]` times the squared residuals known so far
-    /// (weights in [`Observable::EXTRA`] order).
-    pub fn weighted_sse(&self, weights: [f64; 3]) -> f64 {
-        Observable::EXTRA
-            .into_iter()
-            .map(|k| {
-                let w = weights[k.slot()];
-                if w == 0.0 {
-                    0.0
-                } else {
-                    w * self.obs.sse(k, self.simulated.of(k))
-                }
-            })
-            .sum()
     }
 
     /// Records what `frame` (the state at event time `t`, s) tells.
@@ -523,7 +513,7 @@ mod tests {
         for &t in obs.events().iter() {
             assert!(rec.wants(t) && !rec.done());
             rec.record(t, &sheared(t)).unwrap();
-            sse.push(rec.weighted_sse([1.0, 1.0, 1.0]));
+            sse.push(obs.add_weighted_sse(0.0, &rec.simulated, [1.0; 3]));
         }
         assert!(rec.done());
         // the running sum only grows with time (early stopping stays exact)
