@@ -472,9 +472,13 @@ pub struct CalibrateOverrides {
     /// bayes (Gaussian-process surrogate with a posterior).
     #[arg(long, value_enum)]
     pub strategy: Option<crate::calibrate::strategy::StrategyKind>,
-    /// Evaluation budget (search and repeats), overriding the config.
+    /// Evaluation budget (search, repeats and posterior refinement), overriding the config.
     #[arg(long)]
     pub max_evaluations: Option<usize>,
+    /// Evaluations of the budget spent after the search where the posterior is least
+    /// certain (`posterior.evaluations`), overriding the config.
+    #[arg(long)]
+    pub posterior_evaluations: Option<usize>,
     /// Where the runs execute: local (this machine's cores) or slurm (one job array per
     /// batch; the output folder and this binary must be on a filesystem the nodes share).
     #[arg(long, value_enum)]
@@ -508,6 +512,7 @@ pub fn calibrate(
         packing_dir,
         strategy,
         max_evaluations,
+        posterior_evaluations,
         runner,
         slurm_partition,
         slurm_args,
@@ -568,6 +573,9 @@ pub fn calibrate(
     }
     if let Some(n) = max_evaluations {
         cfg.search.max_evaluations = n;
+    }
+    if let Some(n) = posterior_evaluations {
+        cfg.posterior.evaluations = n;
     }
     // the command line's values are checked as the config's are
     cfg.validate()?;

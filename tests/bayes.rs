@@ -126,7 +126,7 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
     assert!(!log.batches.is_empty() && !log.stopped_by.is_empty());
 
     // rerun: every evaluation reused, the same points and the same posterior
-    let again = calibrate(config, &out, &runner, true).unwrap();
+    let again = calibrate(config.clone(), &out, &runner, true).unwrap();
     assert_eq!(again.reused, again.evaluations.len());
     let frictions = |r: &flumecal::calibrate::Report| {
         r.evaluations.iter().map(|e| e.friction).collect::<Vec<_>>()
@@ -134,5 +134,63 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
     assert_eq!(frictions(&again), frictions(&r));
     assert_eq!(again.posterior, r.posterior);
     assert_eq!(again.best, r.best);
+
+    // the same search with 12 more runs held back for the posterior refinement: the search's
+    // 29 runs and the repeat are reused, the refinement adds its own where the surrogate is
+    // unsure, and the intervals still cover the truth
+    let mut refined = config.clone();
+    refined.search.max_evaluations = 42;
+    refined.posterior.evaluations = 12;
+    let runner = LocalPool::new(0).unwrap();
+    let f = flumecal::calibrate::calibrate_with(
+        refined,
+        &out,
+        &runner,
+        true,
+        &flumecal::calibrate::Silent,
+        true,
+    )
+    .unwrap();
+    assert_eq!(f.evaluations.len(), 42);
+    assert_eq!(f.reused, 30);
+    let stages: Vec<Stage> = f.evaluations.iter().map(|e| e.stage).collect();
+    assert_eq!(
+        stages[..30],
+        r.evaluations.iter().map(|e| e.stage).collect::<Vec<_>>()[..]
+    );
+    // refinement runs, then a repeat of the best when a refinement run became it
+    let best_is_new = f.best.friction != r.best.friction;
+    let refined_runs = if best_is_new { 11 } else { 12 };
+    assert!(
+        stages[30..30 + refined_runs]
+            .iter()
+            .all(|&s| s == Stage::Posterior),
+        "{stages:?}"
+    );
+    let log = f.refinement.as_ref().expect("the refinement's record");
+    assert_eq!(
+        log.batches.iter().map(|b| b.points.len()).sum::<usize>(),
+        refined_runs
+    );
+    let fp = f.posterior.as_ref().expect("a posterior");
+    for k in 0..3 {
+        let [lo, hi] = fp.intervals[k];
+        assert!(
+            lo <= TRUTH[k] && TRUTH[k] <= hi,
+            "refined, coefficient {k}: interval {lo:.3}..{hi:.3} misses {}",
+            TRUTH[k]
+        );
+    }
+    // where the surrogate was unsure it now knows: the intervals narrow (measured: 87, 90,
+    // 82 % of the range before, 62, 74, 82 % after)
+    let total =
+        |p: &flumecal::calibrate::posterior::Posterior| p.relative_widths.iter().sum::<f64>();
+    assert!(
+        total(fp) < total(p) - 0.2,
+        "{:?} -> {:?}",
+        p.relative_widths,
+        fp.relative_widths
+    );
+    assert!(flumecal::calibrate::summary_text(&f).contains("posterior refinement: "));
     let _ = std::fs::remove_dir_all(&dir);
 }

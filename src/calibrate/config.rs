@@ -190,6 +190,9 @@ pub struct PosteriorSettings {
     pub area_sigma: Option<f64>,
     /// Quasi-random samples per stage.
     pub samples: usize,
+    /// Evaluations of `search.max_evaluations` held back from the search and spent after it
+    /// where the posterior is least certain (see `calibrate::refine`; 0: none).
+    pub evaluations: usize,
 }
 
 impl Default for PosteriorSettings {
@@ -198,6 +201,7 @@ impl Default for PosteriorSettings {
             level: 0.9,
             area_sigma: None,
             samples: 16384,
+            evaluations: 0,
         }
     }
 }
@@ -619,6 +623,16 @@ impl CalibrationConfig {
             return Err(Error::config(
                 "search.max_evaluations",
                 "must leave room for the repeats on every packing seed",
+            ));
+        }
+        let repeats = (self.packing_seeds.len() / s.ensemble).saturating_sub(1);
+        if p.evaluations > 0 && p.evaluations + repeats + 4 > s.max_evaluations {
+            return Err(Error::config(
+                "posterior.evaluations",
+                format!(
+                    "{} of search.max_evaluations = {} leaves the search fewer than 4 runs besides the {repeats} repeats: lower it or raise max_evaluations",
+                    p.evaluations, s.max_evaluations
+                ),
             ));
         }
         if self.packing_seeds.is_empty() {

@@ -8,6 +8,7 @@
 //! - [`gp`]: the Gaussian-process surrogate; [`design`]: Latin hypercubes and Halton points;
 //! - [`objective`]: the sum of normalised squared residuals over every observable;
 //! - [`posterior`]: the posterior of the friction on a surrogate of the likelihood;
+//! - [`refine`]: runs after the search where that posterior is least certain;
 //! - `report` (re-exported here): [`Report`], its plots and [`summary_text`];
 //! - this module: the calibration itself (packings, evaluations, the noise floor).
 //!
@@ -27,6 +28,7 @@ pub mod design;
 pub mod gp;
 pub mod objective;
 pub mod posterior;
+pub mod refine;
 mod report;
 pub mod runner;
 pub mod slurm;
@@ -126,6 +128,10 @@ impl RunObserver for BatchObserver<'_> {
 /// The packing of each (seed, target) with its fingerprint: `[seed index][target index]`.
 type Packings = Vec<Vec<(Arc<Packing>, String)>>;
 
+/// The noise model of each target's observables, with the target's index and the
+/// observable's slot in [area, profiles, tracers, front].
+type NoiseModels = Vec<(usize, usize, posterior::NoiseModel)>;
+
 /// A calibration in progress.
 pub struct Calibration<'a> {
     prepared: Prepared,
@@ -138,6 +144,8 @@ pub struct Calibration<'a> {
     progress: Progress,
     steps_per_target: Vec<u64>,
     listener: &'a dyn Listener,
+    /// Evaluations the search may not spend (the posterior refinement's).
+    held_back: usize,
 }
 
 /// Told of each evaluation as it is recorded, and asked whether to go on (the service's
@@ -237,8 +245,14 @@ pub fn calibrate_with(
         }
         StrategyKind::Bayes => s.max_evaluations,
     };
+    let planned = if prepared.config.posterior.evaluations > 0 {
+        s.max_evaluations
+    } else {
+        planned
+    };
     let progress = Progress::new(planned as u64, quiet);
     let packings = prepare_packings(&prepared, out, &progress)?;
+    let prepared_refinement = prepared.config.posterior.evaluations;
     let mut c = Calibration {
         store: Store::open(out)?,
         steps_per_target: vec![0; prepared.curves.len()],
@@ -249,11 +263,19 @@ pub fn calibrate_with(
         evaluations: Vec::new(),
         progress,
         listener,
+        held_back: prepared_refinement,
     };
     let search_log = c.search()?;
-    let noise = c.repeat_best()?;
+    let mut noise = c.repeat_best()?;
+    c.held_back = 0;
+    let refinement = c.refine_posterior()?;
+    if refinement.is_some() {
+        // a refinement run may be the new best: repeated too (the stored repeats answer
+        // for a best that stayed)
+        noise = c.repeat_best()?;
+    }
     c.progress.bar.finish_and_clear();
-    let report = c.report(noise, search_log, wall.elapsed().as_secs_f64())?;
+    let report = c.report(noise, search_log, refinement, wall.elapsed().as_secs_f64())?;
     Ok(report)
 }
 
@@ -371,13 +393,28 @@ fn label(f: [f64; 3]) -> String {
 }
 
 impl Calibration<'_> {
-    /// Evaluations left to the search (the repeats on the other packing seeds are reserved).
+    /// Evaluations left to the search or the refinement: the budget less the repeats the
+    /// current best is still owed on the other packing seeds and what is held back.
     fn evaluations_left(&self) -> usize {
         let cfg = &self.prepared.config;
-        let reserved = self.groups() - 1;
+        let reserved = self.repeats_owed() + self.held_back;
         cfg.search
             .max_evaluations
             .saturating_sub(reserved + self.evaluations.len())
+    }
+
+    /// Repeats of the current best on the other packing groups not yet made.
+    fn repeats_owed(&self) -> usize {
+        let owed = self.groups() - 1;
+        let Some(best) = self.best() else {
+            return owed;
+        };
+        let made = self
+            .evaluations
+            .iter()
+            .filter(|e| e.stage == Stage::Repeat && e.friction == best.friction)
+            .count();
+        owed.saturating_sub(made)
     }
 
     /// Best complete evaluation on the common packing.
@@ -702,10 +739,7 @@ impl Calibration<'_> {
     /// The noise model of each target's observables, with the target's index and the
     /// observable's slot in [area, profiles, tracers, front]: measurement sigma, packing
     /// sigma pooled over the friction sets run on several packings, the best fit's residuals.
-    fn noise_models(
-        &self,
-        best: &Evaluation,
-    ) -> Option<Vec<(usize, usize, posterior::NoiseModel)>> {
+    fn noise_models(&self, best: &Evaluation) -> Option<NoiseModels> {
         let cfg = &self.prepared.config;
         let ensemble = cfg.search.ensemble;
         // friction sets run on several packings: the repeats of the best, and with an
@@ -783,15 +817,12 @@ impl Calibration<'_> {
         Some(models)
     }
 
-    /// The posterior on a surrogate of the misfit fitted to every finished evaluation (the
-    /// repeats on other packings too: their scatter is part of the noise the surrogate
-    /// fits). `None` with fewer than d + 2 finished evaluations.
-    fn posterior(
-        &self,
-        best: &Evaluation,
-    ) -> Option<(posterior::Posterior, posterior::WeightedSample)> {
-        let cfg = &self.prepared.config;
-        let bounds = cfg.bounds.as_array();
+    /// The surrogate of ln(1 + misfit) fitted to every finished evaluation (the repeats on
+    /// other packings too: their scatter is part of the noise the surrogate fits), with the
+    /// noise models that define the misfit. `None` with fewer than d + 2 finished
+    /// evaluations.
+    fn misfit_surrogate(&self, best: &Evaluation) -> Option<(gp::Gp, NoiseModels)> {
+        let bounds = self.prepared.config.bounds.as_array();
         let free = posterior::free_axes(bounds);
         let models = self.noise_models(best)?;
         let trials: Vec<Trial> = self
@@ -821,7 +852,18 @@ impl Calibration<'_> {
             return None;
         }
         let (xs, ys) = strategy::bayes::surrogate_data(&trials, bounds);
-        let gp = gp::Gp::fit(xs, &ys);
+        Some((gp::Gp::fit(xs, &ys), models))
+    }
+
+    /// The posterior on the misfit's surrogate ([`Self::misfit_surrogate`]). `None` with
+    /// fewer than d + 2 finished evaluations.
+    fn posterior(
+        &self,
+        best: &Evaluation,
+    ) -> Option<(posterior::Posterior, posterior::WeightedSample)> {
+        let cfg = &self.prepared.config;
+        let bounds = cfg.bounds.as_array();
+        let (gp, models) = self.misfit_surrogate(best)?;
         let settings = &cfg.posterior;
         let (mut p, sample) =
             posterior::on_surrogate(&gp, bounds, settings.samples, settings.level);

@@ -381,15 +381,37 @@ pub fn summarise(s: &WeightedSample, bounds: [[f64; 2]; 3], level: f64) -> Poste
 /// ln E[exp(-exp(g))] for g ~ N(mean, sd^2), by Gauss-Hermite quadrature (`nodes` from
 /// [`gauss_hermite`]).
 pub fn log_expected_likelihood(mean: f64, sd: f64, nodes: &[(f64, f64)]) -> f64 {
+    log_expected_power(mean, sd, 1.0, nodes)
+}
+
+/// ln E[exp(-p exp(g))] for g ~ N(mean, sd^2): the p-th moment of the likelihood, by
+/// Gauss-Hermite quadrature.
+fn log_expected_power(mean: f64, sd: f64, p: f64, nodes: &[(f64, f64)]) -> f64 {
     let terms: Vec<f64> = nodes
         .iter()
         .map(|&(x, w)| {
             let g = mean + std::f64::consts::SQRT_2 * sd * x;
-            (w / std::f64::consts::PI.sqrt()).ln() - g.exp()
+            (w / std::f64::consts::PI.sqrt()).ln() - p * g.exp()
         })
         .collect();
     let m = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     m + terms.iter().map(|t| (t - m).exp()).sum::<f64>().ln()
+}
+
+/// ln Var[exp(-exp(g))] for g ~ N(mean, sd^2): how little the surrogate knows the
+/// likelihood there, the quantity the posterior refinement maximises (the MAXVAR rule of
+/// Järvenpää, Gutmann, Pleska, Vehtari & Marttinen 2019, "Efficient acquisition rules for
+/// model-based approximate Bayesian computation", Bayesian Analysis 14(2)).
+/// Minus infinity where the surrogate is certain.
+pub fn log_likelihood_variance(mean: f64, sd: f64, nodes: &[(f64, f64)]) -> f64 {
+    let first = log_expected_power(mean, sd, 1.0, nodes);
+    let second = log_expected_power(mean, sd, 2.0, nodes);
+    // Var = E[L^2] - E[L]^2 = E[L^2] (1 - E[L]^2 / E[L^2]), in logs
+    let ratio = 2.0 * first - second;
+    if ratio >= 0.0 || !ratio.is_finite() {
+        return f64::NEG_INFINITY;
+    }
+    second + (-ratio.exp_m1()).ln()
 }
 
 /// The posterior of a misfit surrogate: `gp` models ln(1 + M(f)) over the unit cube of the

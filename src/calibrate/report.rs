@@ -16,6 +16,8 @@ pub enum Stage {
     Acquisition,
     /// Repeat of the best on another packing seed.
     Repeat,
+    /// Posterior refinement: where the likelihood is least certain (see [`super::refine`]).
+    Posterior,
 }
 
 /// One evaluated friction set (all targets) on one packing seed.
@@ -179,6 +181,9 @@ pub struct Report {
     /// What the Bayesian search did, batch by batch (absent for grid-nm).
     #[serde(default)]
     pub search_log: Option<SearchLog>,
+    /// What the posterior refinement did (absent when `posterior.evaluations` is 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refinement: Option<super::refine::Refinement>,
 }
 
 /// The Bayesian search's record.
@@ -195,6 +200,7 @@ impl Calibration<'_> {
         &self,
         noise: NoiseFloor,
         search_log: Option<SearchLog>,
+        refinement: Option<super::refine::Refinement>,
         wall_seconds: f64,
     ) -> Result<Report> {
         let cfg = &self.prepared.config;
@@ -337,6 +343,7 @@ impl Calibration<'_> {
             dem_runs: self.evaluations.len() * cfg.targets.len() * cfg.search.ensemble,
             posterior: posterior.as_ref().map(|p| p.0.clone()),
             search_log,
+            refinement,
         };
         io::write_json(&self.out.join("report.json"), &report)?;
         self.plots(&report)?;
@@ -598,6 +605,18 @@ pub fn summary_text(r: &Report) -> String {
     }
     if let Some(log) = &r.search_log {
         s += &format!("search ended: {}\n", log.stopped_by);
+    }
+    if let Some(refinement) = &r.refinement {
+        let runs = r
+            .evaluations
+            .iter()
+            .filter(|e| e.stage == Stage::Posterior)
+            .count();
+        s += &format!(
+            "posterior refinement: {runs} runs where the likelihood was least certain, in {} batches; ended: {}\n",
+            refinement.batches.len(),
+            refinement.stopped_by
+        );
     }
     if r.config.search.ensemble > 1 {
         s += &format!(

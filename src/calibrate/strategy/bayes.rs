@@ -143,24 +143,15 @@ pub fn surrogate_data(trials: &[Trial], bounds: [[f64; 2]; 3]) -> (Vec<Vec<f64>>
     (xs, ys)
 }
 
-struct Acquisition<'a> {
-    gp: &'a Gp,
-    incumbent: f64,
-}
+/// An acquisition to maximise over the unit cube, as argmin minimises it.
+struct Negated<'a>(&'a dyn Fn(&[f64]) -> f64);
 
-impl Acquisition<'_> {
-    fn ei(&self, u: &[f64]) -> f64 {
-        let (m, s) = self.gp.predict(u);
-        expected_improvement(m, s, self.incumbent)
-    }
-}
-
-impl CostFunction for Acquisition<'_> {
+impl CostFunction for Negated<'_> {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, u: &Vec<f64>) -> std::result::Result<f64, ArgminError> {
         let inside: Vec<f64> = u.iter().map(|v| v.clamp(0.0, 1.0)).collect();
-        Ok(-self.ei(&inside))
+        Ok(-(self.0)(&inside))
     }
 }
 
@@ -168,8 +159,23 @@ impl CostFunction for Acquisition<'_> {
 /// shifted Halton points and of Gaussian steps around the lowest data points, polished by
 /// Nelder-Mead from the three best. Returns (point, its EI).
 pub fn maximise_ei(gp: &Gp, incumbent: f64, n: usize, rng: &mut SplitMix64) -> (Vec<f64>, f64) {
+    let ei = |u: &[f64]| {
+        let (m, s) = gp.predict(u);
+        expected_improvement(m, s, incumbent)
+    };
+    maximise(gp, &ei, n, rng)
+}
+
+/// The point of the unit cube where `score` is largest: the best of `n` shifted Halton
+/// points and of Gaussian steps around the three data points of lowest surrogate mean,
+/// polished by Nelder-Mead from the three best. Returns (point, its score).
+pub fn maximise(
+    gp: &Gp,
+    score: &dyn Fn(&[f64]) -> f64,
+    n: usize,
+    rng: &mut SplitMix64,
+) -> (Vec<f64>, f64) {
     let d = gp.inputs().first().map_or(0, Vec::len);
-    let acq = Acquisition { gp, incumbent };
     let shift: Vec<f64> = (0..d).map(|_| rng.uniform()).collect();
     let mut candidates: Vec<Vec<f64>> = (1..=n as u64).map(|i| halton(i, d, &shift)).collect();
     // local steps around the data points of lowest mean
@@ -189,8 +195,7 @@ pub fn maximise_ei(gp: &Gp, incumbent: f64, n: usize, rng: &mut SplitMix64) -> (
             candidates.push(x);
         }
     }
-    let mut scored: Vec<(f64, Vec<f64>)> =
-        candidates.into_iter().map(|x| (acq.ei(&x), x)).collect();
+    let mut scored: Vec<(f64, Vec<f64>)> = candidates.into_iter().map(|x| (score(&x), x)).collect();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut best = scored[0].clone();
     for (_, start) in scored.into_iter().take(3) {
@@ -203,14 +208,13 @@ pub fn maximise_ei(gp: &Gp, incumbent: f64, n: usize, rng: &mut SplitMix64) -> (
         let Ok(solver) = NelderMead::new(simplex).with_sd_tolerance(1e-12) else {
             continue;
         };
-        let problem = Acquisition { gp, incumbent };
-        if let Ok(r) = Executor::new(problem, solver)
+        if let Ok(r) = Executor::new(Negated(score), solver)
             .configure(|s| s.max_iters(80))
             .run()
         {
             if let Some(u) = r.state().get_best_param() {
                 let u: Vec<f64> = u.iter().map(|v| v.clamp(0.0, 1.0)).collect();
-                let v = acq.ei(&u);
+                let v = score(&u);
                 if v > best.0 {
                     best = (v, u);
                 }
