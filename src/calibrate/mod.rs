@@ -878,6 +878,9 @@ impl Calibration<'_> {
         if models.iter().any(|m| m.best_rms > m.predicted_sigma) {
             note += "; the best fit misses by more than the noise explains, so sigma was scaled up to its RMS (a model error or an underestimated noise)";
         }
+        if surrogate_bound(&p) {
+            note += "; the intervals are wide mostly where no run has been made (see relative_widths_on_mean): posterior.evaluations spends runs there";
+        }
         if p.effective_samples < 100.0 {
             note += &format!(
                 "; only {:.0} effective samples: raise posterior.samples",

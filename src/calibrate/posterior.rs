@@ -186,6 +186,12 @@ pub struct Posterior {
     pub intervals: [[f64; 2]; 3],
     /// Interval width as a share of the search range (0 for fixed coefficients).
     pub relative_widths: [f64; 3],
+    /// The same widths with the surrogate taken at its mean, its uncertainty left out: what
+    /// the runs made so far tell. Far below `relative_widths`, the intervals are wide because
+    /// the box is unexplored (`posterior.evaluations` spends runs there), not because the data
+    /// allow it.
+    #[serde(default)]
+    pub relative_widths_on_mean: [f64; 3],
     /// Posterior mean.
     pub mean: [f64; 3],
     /// Posterior standard deviation.
@@ -363,6 +369,7 @@ pub fn summarise(s: &WeightedSample, bounds: [[f64; 2]; 3], level: f64) -> Poste
         level,
         intervals,
         relative_widths,
+        relative_widths_on_mean: relative_widths,
         mean,
         std,
         map,
@@ -430,6 +437,12 @@ pub fn on_surrogate(
     };
     let sample = sample(bounds, n, &log_weight);
     let mut p = summarise(&sample, bounds, level);
+    let on_mean = |f: [f64; 3]| {
+        let (m, _) = gp.predict(&to_unit(f, bounds, &free));
+        log_expected_likelihood(m, 0.0, &nodes)
+    };
+    p.relative_widths_on_mean =
+        summarise(&self::sample(bounds, n, &on_mean), bounds, level).relative_widths;
     p.surrogate_points = gp.len();
     p.surrogate_lengths = gp.hyper().lengths.clone();
     p.surrogate_noise = gp.noise_std();
