@@ -196,7 +196,7 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
     // the surrogate's uncertainty only widens (the weight exp(-exp(g)) is convex in g >= 0)
     for p in [p, fp] {
         for k in 0..3 {
-            let (on_mean, w) = (p.relative_widths_on_mean[k], p.relative_widths[k]);
+            let (on_mean, w) = (p.relative_widths_on_mean.unwrap()[k], p.relative_widths[k]);
             assert!(on_mean > 0.0 && on_mean <= w + 0.05, "{p:?}");
         }
     }

@@ -189,9 +189,9 @@ pub struct Posterior {
     /// The same widths with the surrogate taken at its mean, its uncertainty left out: what
     /// the runs made so far tell. Far below `relative_widths`, the intervals are wide because
     /// the box is unexplored (`posterior.evaluations` spends runs there), not because the data
-    /// allow it.
+    /// allow it. (Absent in reports written before it was added.)
     #[serde(default)]
-    pub relative_widths_on_mean: [f64; 3],
+    pub relative_widths_on_mean: Option<[f64; 3]>,
     /// Posterior mean.
     pub mean: [f64; 3],
     /// Posterior standard deviation.
@@ -369,7 +369,7 @@ pub fn summarise(s: &WeightedSample, bounds: [[f64; 2]; 3], level: f64) -> Poste
         level,
         intervals,
         relative_widths,
-        relative_widths_on_mean: relative_widths,
+        relative_widths_on_mean: Some(relative_widths),
         mean,
         std,
         map,
@@ -442,7 +442,7 @@ pub fn on_surrogate(
         log_expected_likelihood(m, 0.0, &nodes)
     };
     p.relative_widths_on_mean =
-        summarise(&self::sample(bounds, n, &on_mean), bounds, level).relative_widths;
+        Some(summarise(&self::sample(bounds, n, &on_mean), bounds, level).relative_widths);
     p.surrogate_points = gp.len();
     p.surrogate_lengths = gp.hyper().lengths.clone();
     p.surrogate_noise = gp.noise_std();

@@ -584,10 +584,12 @@ pub fn summary_text(r: &Report) -> String {
                 p.poorly_determined.join(", ")
             );
         }
-        let [a, b, c] = p.relative_widths_on_mean.map(|w| 100.0 * w);
-        s += &format!(
-            "  on the surrogate's mean, its uncertainty left out: {a:.0}/{b:.0}/{c:.0} % of the range\n"
-        );
+        if let Some(widths) = p.relative_widths_on_mean {
+            let [a, b, c] = widths.map(|w| 100.0 * w);
+            s += &format!(
+                "  on the surrogate's mean, its uncertainty left out: {a:.0}/{b:.0}/{c:.0} % of the range\n"
+            );
+        }
         if surrogate_bound(p) {
             s += "  (the intervals are wide mostly where no run has been made: [posterior] evaluations, or --posterior-evaluations, spends runs there)\n";
         }
@@ -647,5 +649,6 @@ pub fn summary_text(r: &Report) -> String {
 /// width: the integrated widths exceed those on the surrogate's mean by half or more.
 pub fn surrogate_bound(p: &posterior::Posterior) -> bool {
     let sum = |w: [f64; 3]| w.iter().sum::<f64>();
-    sum(p.relative_widths) > 1.5 * sum(p.relative_widths_on_mean)
+    p.relative_widths_on_mean
+        .is_some_and(|on_mean| sum(p.relative_widths) > 1.5 * sum(on_mean))
 }
