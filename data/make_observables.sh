@@ -5,7 +5,8 @@
 #   data/make_observables.sh ANGLE PACKING STATIONS PREFIX [--scene FILE]
 #
 # runs `simulate` at TRUTH (default 0.25,0.2,0.1) to 0.45 s with frames, then writes
-#   PREFIX_profiles.csv  t,x,y,u   profiles at t = 0.1, 0.2, 0.3 s at the STATIONS (m, comma-separated)
+#   PREFIX_profiles.csv  t,x,y,u   profiles at the STATIONS (m, comma-separated) at t = 0.1, 0.2,
+#                                  0.3 s, or at the times of PROFILE_TIMES (s, comma-separated, to 0.44)
 #   PREFIX_tracers.csv   id,t,x,y  9 tracers: the wall spheres nearest to a 3 x 3 grid over the
 #                                  packing's side view (20, 50, 80 % of its length and height),
 #                                  their positions every 0.05 s to 0.4 s
@@ -14,14 +15,15 @@
 set -euo pipefail
 B=${FLUMECAL:-target/release/flumecal}
 TRUTH=${TRUTH:-0.25,0.2,0.1}
+PROFILE_TIMES=${PROFILE_TIMES:-0.1,0.2,0.3}
 angle=$1 packing=$2 stations=$3 prefix=$4
 shift 4
 run=$(mktemp -d)
 trap 'rm -rf "$run"' EXIT
-$B simulate "$@" --angle "$angle" --packing "$packing" --friction "$TRUTH" --until 0.45 \
+$B simulate "$@" --angle "$angle" --packing "$packing" --friction "$TRUTH" --until 0.45 --ptv-times "$PROFILE_TIMES" \
   --no-early-stop --quiet --force --out "$run/run" > /dev/null
 # profiles: (t, x, y, u) of every box of the simulated profiles
-$B profiles --run "$run/run" --x "$stations" --t 0.1,0.2,0.3 --out "$run/profiles" > /dev/null
+$B profiles --run "$run/run" --x "$stations" --t "$PROFILE_TIMES" --out "$run/profiles" > /dev/null
 awk -F, 'NR==1{print "t,x,y,u"; next} {printf "%s,%s,%.5f,%.5f\n", $1, $2, $3, $4}' \
   "$run/profiles/profiles.csv" > "${prefix}_profiles.csv"
 # tracers: starts on a grid over the side view of the spheres by the wall at t = 0
