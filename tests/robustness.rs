@@ -192,6 +192,14 @@ fn listed_bad_inputs_get_precise_errors() {
     std::fs::write(&path, text).unwrap();
     let e = CalibrationConfig::from_file(&path).unwrap_err().to_string();
     assert!(e.contains("c.toml:5: field `bounds.f_ss`"), "{e}");
+    // a posterior refinement that leaves the search no room names itself and its line
+    let text = "[[targets]]\nangle = 19\ndata = \"a.csv\"\n[search]\nmax_evaluations = 40\n[posterior]\nevaluations = 37\n";
+    std::fs::write(&path, text).unwrap();
+    let e = CalibrationConfig::from_file(&path).unwrap_err().to_string();
+    assert!(
+        e.contains("c.toml:7: field `posterior.evaluations`") && e.contains("fewer than 4 runs"),
+        "{e}"
+    );
     // the scene's key, not a target's of the same name; keys inside multi-line arrays and
     // inline tables are not taken for keys
     let text = "[[targets]]\nangle = 19\ndata = \"a.csv\"\n[scene]\nangle = 70\n";
