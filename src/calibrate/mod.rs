@@ -768,6 +768,7 @@ impl Calibration<'_> {
                 }
                 let mut pooled = 0.0;
                 let mut count = 0;
+                let mut repeats: Vec<Vec<Vec<f64>>> = Vec::new();
                 for &f in &repeated {
                     let runs: Vec<Vec<f64>> = (0..cfg.packing_seeds.len())
                         .filter_map(|k| self.stored_values(f, k, t, kind))
@@ -787,7 +788,17 @@ impl Calibration<'_> {
                         / points as f64;
                     pooled += variance;
                     count += 1;
+                    repeats.push(runs);
                 }
+                // every pair of packings of every repeated friction set
+                let pairs: Vec<(&[f64], &[f64])> = repeats
+                    .iter()
+                    .flat_map(|runs| {
+                        (0..runs.len()).flat_map(move |a| {
+                            (a + 1..runs.len()).map(move |b| (&runs[a][..], &runs[b][..]))
+                        })
+                    })
+                    .collect();
                 let packing_sigma = if count > 0 {
                     (pooled / count as f64).sqrt()
                 } else {
@@ -809,7 +820,8 @@ impl Calibration<'_> {
                     (packing_sigma, count),
                     ensemble,
                     &residuals,
-                );
+                )
+                .with_common_mode(posterior::common_mode_points(&pairs));
                 model.observable = kind;
                 models.push((t, slot, model));
             }

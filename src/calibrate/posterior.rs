@@ -245,8 +245,17 @@ pub struct NoiseModel {
     pub sigma: f64,
     /// Lag-1 autocorrelation of the best fit's residuals.
     pub autocorrelation: f64,
-    /// Effective number of independent residuals.
+    /// Effective number of independent residuals: from the lag-1 autocorrelation, and at
+    /// most `common_mode_points`.
     pub effective_points: f64,
+    /// Independent points the packing noise leaves, from the differences d between repeats
+    /// on two packings: sum of mean(d^2) over sum of mean(d)^2, about n when the packings
+    /// scatter the points independently and 1 when they shift every point alike. Neighbours
+    /// in the file order (what the autocorrelation sees) are not the only correlated points:
+    /// a packing that flows faster is faster at every station and time. `None` without
+    /// repeats (and in reports written before it was added).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub common_mode_points: Option<f64>,
 }
 
 impl NoiseModel {
@@ -285,13 +294,44 @@ impl NoiseModel {
             sigma,
             autocorrelation: rho,
             effective_points: effective,
+            common_mode_points: None,
         }
+    }
+
+    /// The model with its effective points capped by the common mode of the packing noise,
+    /// `points` from [`common_mode_points`] (see the field).
+    pub fn with_common_mode(mut self, points: Option<f64>) -> Self {
+        if let Some(p) = points {
+            self.effective_points = self.effective_points.min(p);
+            self.common_mode_points = Some(p);
+        }
+        self
     }
 
     /// -ln L of a mean square difference `ms`.
     pub fn misfit(&self, ms: f64) -> f64 {
         self.effective_points * ms / (2.0 * self.sigma * self.sigma)
     }
+}
+
+/// Independent points left by the packing noise, from the differences between runs of one
+/// friction set on different packings (`pairs`, each the values of two runs at the same
+/// points): sum over the pairs of mean(d^2) over sum of mean(d)^2, clamped to [1, n]. For
+/// independent scatter mean(d)^2 is about mean(d^2) / n, so the ratio is about n; a shift
+/// common to every point makes it 1. `None` without a pair or with identical runs.
+pub fn common_mode_points(pairs: &[(&[f64], &[f64])]) -> Option<f64> {
+    let (mut squares, mut means, mut n) = (0.0, 0.0, 0usize);
+    for (a, b) in pairs {
+        let d: Vec<f64> = a.iter().zip(*b).map(|(x, y)| x - y).collect();
+        if d.is_empty() {
+            continue;
+        }
+        let len = d.len() as f64;
+        squares += d.iter().map(|x| x * x).sum::<f64>() / len;
+        means += (d.iter().sum::<f64>() / len).powi(2);
+        n = n.max(d.len());
+    }
+    (squares > 0.0).then(|| (squares / means.max(1e-300)).clamp(1.0, n as f64))
 }
 
 fn area() -> Observable {
@@ -623,6 +663,29 @@ mod tests {
         assert!(m.autocorrelation > 0.9 && m.effective_points < 3.0, "{m:?}");
         // sigma never below the best fit's RMS
         assert!(m.sigma >= m.best_rms);
+    }
+
+    #[test]
+    fn a_shift_common_to_every_point_counts_as_one_point() {
+        // alternating scatter: the mean of the differences vanishes, every point counts
+        let a: Vec<f64> = (0..40)
+            .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let zero = vec![0.0; 40];
+        assert_eq!(common_mode_points(&[(&a, &zero)]), Some(40.0));
+        // one packing faster everywhere: one point
+        let shifted: Vec<f64> = (0..40).map(|i| 2.0 + 0.01 * (i % 3) as f64).collect();
+        let p = common_mode_points(&[(&shifted, &zero)]).unwrap();
+        assert!(p < 1.001, "{p}");
+        // half shift, half scatter: mean(d^2) = 1 + 1 = 2 over mean(d)^2 = 1 gives 2
+        let half: Vec<f64> = a.iter().map(|x| x + 1.0).collect();
+        assert!((common_mode_points(&[(&half, &zero)]).unwrap() - 2.0).abs() < 1e-12);
+        // the cap on the effective points: white residuals count 40, the common mode 2
+        let m = NoiseModel::new(19.0, 0.0, (0.0, 0), 1, &a).with_common_mode(Some(2.0));
+        assert_eq!((m.effective_points, m.common_mode_points), (2.0, Some(2.0)));
+        let m = NoiseModel::new(19.0, 0.0, (0.0, 0), 1, &a).with_common_mode(Some(80.0));
+        assert_eq!(m.effective_points, 40.0);
+        assert_eq!(common_mode_points(&[]), None);
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! intervals of 94/94/76 % of the range integrated, 19/23/15 % on the surrogate's mean).
 //!
 //! `posterior.evaluations` runs of the budget are therefore held back from the search and
-//! spent afterwards, batch by batch, where the likelihood's variance under the surrogate is
+//! spent afterwards (with whatever the search left unspent), batch by batch, where the likelihood's variance under the surrogate is
 //! largest (the MAXVAR rule of Järvenpää et al. 2019, see
 //! [`super::posterior::log_likelihood_variance`]): where weight may lie that no run has yet
 //! confirmed or ruled out. Every batch refits the surrogate on every finished run with the
@@ -93,7 +93,7 @@ impl Calibration<'_> {
         let stopped_by = loop {
             let left = self.evaluations_left();
             if left == 0 {
-                break "posterior.evaluations spent".to_string();
+                break "max_evaluations reached".to_string();
             }
             if free.is_empty() {
                 break "every coefficient is fixed".to_string();

@@ -610,6 +610,11 @@ pub fn summary_text(r: &Report) -> String {
                 n.points,
                 n.best_rms / n.sigma
             );
+            if let Some(c) = n.common_mode_points.filter(|&c| c <= n.effective_points) {
+                s += &format!(
+                    "      (capped: the packings shift these points together, as {c:.1} independent ones)\n"
+                );
+            }
         }
     }
     if let Some(log) = &r.search_log {
