@@ -151,22 +151,29 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
         true,
     )
     .unwrap();
-    assert_eq!(f.evaluations.len(), 42);
+    // 11 refinement runs (42 less the 30 and the one repeat held in reserve for a new best),
+    // then the repeat of the best when a refinement run became it
+    let best_is_new = f.best.friction != r.best.friction;
+    let refined_runs = 11;
+    assert_eq!(
+        f.evaluations.len(),
+        30 + refined_runs + usize::from(best_is_new)
+    );
     assert_eq!(f.reused, 30);
     let stages: Vec<Stage> = f.evaluations.iter().map(|e| e.stage).collect();
     assert_eq!(
         stages[..30],
         r.evaluations.iter().map(|e| e.stage).collect::<Vec<_>>()[..]
     );
-    // refinement runs, then a repeat of the best when a refinement run became it
-    let best_is_new = f.best.friction != r.best.friction;
-    let refined_runs = if best_is_new { 11 } else { 12 };
     assert!(
         stages[30..30 + refined_runs]
             .iter()
             .all(|&s| s == Stage::Posterior),
         "{stages:?}"
     );
+    if best_is_new {
+        assert_eq!(stages[41], Stage::Repeat);
+    }
     let log = f.refinement.as_ref().expect("the refinement's record");
     assert_eq!(
         log.batches.iter().map(|b| b.points.len()).sum::<usize>(),
@@ -182,7 +189,7 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
         );
     }
     // where the surrogate was unsure it now knows: the intervals narrow (measured: 87, 90,
-    // 82 % of the range before, 62, 74, 82 % after)
+    // 82 % of the range before, 65, 75, 83 % after)
     let total =
         |p: &flumecal::calibrate::posterior::Posterior| p.relative_widths.iter().sum::<f64>();
     assert!(

@@ -14,7 +14,8 @@
 //! confirmed or ruled out. Every batch refits the surrogate on every finished run with the
 //! noise model of the current best (whose repeats give the packing noise); the points of a
 //! batch follow one another by a kriging believer, as the search's do. A refinement run that
-//! becomes the best is repeated on the other packings at the end, inside the budget.
+//! becomes the best is repeated on the other packings at the end: the repeats' share of the
+//! budget stays in reserve for that (and is left unspent when the best stays).
 //! Deterministic given the runs, so a resumed calibration asks for the same points and the
 //! store answers them.
 
@@ -78,6 +79,15 @@ pub fn propose_refinement(gp: &Gp, q: usize, candidates: usize, seed: u64) -> (V
 }
 
 impl Calibration<'_> {
+    /// Evaluations left with the repeats of a new best reserved, whether or not the best
+    /// changes.
+    fn budget_after_repeats_reserve(&self) -> usize {
+        let cfg = &self.prepared.config;
+        cfg.search
+            .max_evaluations
+            .saturating_sub(self.evaluations.len() + self.groups() - 1)
+    }
+
     /// Spends what is left of the budget after the search and the repeats where the posterior
     /// is least certain (see the module's documentation).
     pub(super) fn refine_posterior(&mut self) -> Result<Option<Refinement>> {
@@ -91,7 +101,11 @@ impl Calibration<'_> {
         let q = self.batch_size().max(1);
         let mut batches = Vec::new();
         let stopped_by = loop {
-            let left = self.evaluations_left();
+            // the repeats' share stays in reserve for a best the refinement may find, so
+            // that max_evaluations holds whatever the last batch gives
+            let left = self
+                .evaluations_left()
+                .min(self.budget_after_repeats_reserve());
             if left == 0 {
                 break "max_evaluations reached".to_string();
             }
