@@ -475,8 +475,9 @@ pub struct CalibrateOverrides {
     /// Evaluation budget (search, repeats and posterior refinement), overriding the config.
     #[arg(long)]
     pub max_evaluations: Option<usize>,
-    /// Evaluations of the budget spent after the search where the posterior is least
-    /// certain (`posterior.evaluations`), overriding the config.
+    /// Evaluations of the budget held back for after the search, spent (with whatever the
+    /// search left) where the posterior is least certain (`posterior.evaluations`),
+    /// overriding the config.
     #[arg(long)]
     pub posterior_evaluations: Option<usize>,
     /// Where the runs execute: local (this machine's cores) or slurm (one job array per

@@ -200,7 +200,8 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
     );
     let text = flumecal::calibrate::summary_text(&f);
     assert!(text.contains("posterior refinement: ") && text.contains("on the surrogate's mean"));
-    // the surrogate's uncertainty only widens (the weight exp(-exp(g)) is convex in g >= 0)
+    // the surrogate's uncertainty widens (the weight exp(-exp(g)) is convex for g >= 0, and
+    // g = ln(1 + misfit) is >= 0 wherever the surrogate is right)
     for p in [p, fp] {
         for k in 0..3 {
             let (on_mean, w) = (p.relative_widths_on_mean.unwrap()[k], p.relative_widths[k]);

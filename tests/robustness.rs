@@ -197,7 +197,7 @@ fn listed_bad_inputs_get_precise_errors() {
     std::fs::write(&path, text).unwrap();
     let e = CalibrationConfig::from_file(&path).unwrap_err().to_string();
     assert!(
-        e.contains("c.toml:7: field `posterior.evaluations`") && e.contains("fewer than 4 runs"),
+        e.contains("c.toml:7: field `posterior.evaluations`") && e.contains("fewer than 5 runs"),
         "{e}"
     );
     // the scene's key, not a target's of the same name; keys inside multi-line arrays and

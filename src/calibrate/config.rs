@@ -191,7 +191,8 @@ pub struct PosteriorSettings {
     /// Quasi-random samples per stage.
     pub samples: usize,
     /// Evaluations of `search.max_evaluations` held back from the search and spent after it
-    /// where the posterior is least certain (see `calibrate::refine`; 0: none).
+    /// where the posterior is least certain, with whatever the search left unspent (see
+    /// `calibrate::refine`; 0: none).
     pub evaluations: usize,
 }
 
@@ -626,11 +627,12 @@ impl CalibrationConfig {
             ));
         }
         let repeats = (self.packing_seeds.len() / s.ensemble).saturating_sub(1);
-        if p.evaluations > 0 && p.evaluations + repeats + 4 > s.max_evaluations {
+        // the refinement's surrogate needs d + 2 finished runs, 5 for three coefficients
+        if p.evaluations > 0 && p.evaluations.saturating_add(repeats + 5) > s.max_evaluations {
             return Err(Error::config(
                 "posterior.evaluations",
                 format!(
-                    "{} of search.max_evaluations = {} leaves the search fewer than 4 runs besides the {repeats} repeats: lower it or raise max_evaluations",
+                    "{} of search.max_evaluations = {} leaves the search fewer than 5 runs besides the {repeats} repeats: lower it or raise max_evaluations",
                     p.evaluations, s.max_evaluations
                 ),
             ));

@@ -397,10 +397,10 @@ impl Calibration<'_> {
     /// current best is still owed on the other packing seeds and what is held back.
     fn evaluations_left(&self) -> usize {
         let cfg = &self.prepared.config;
-        let reserved = self.repeats_owed() + self.held_back;
+        let reserved = self.repeats_owed().saturating_add(self.held_back);
         cfg.search
             .max_evaluations
-            .saturating_sub(reserved + self.evaluations.len())
+            .saturating_sub(reserved.saturating_add(self.evaluations.len()))
     }
 
     /// Repeats of the current best on the other packing groups not yet made.
@@ -891,7 +891,11 @@ impl Calibration<'_> {
             note += "; the best fit misses by more than the noise explains, so sigma was scaled up to its RMS (a model error or an underestimated noise)";
         }
         if surrogate_bound(&p) {
-            note += "; the intervals are wide mostly where no run has been made (see relative_widths_on_mean): posterior.evaluations spends runs there";
+            note += if cfg.posterior.evaluations > 0 {
+                "; the intervals are still wide mostly where no run has been made (see relative_widths_on_mean): more posterior.evaluations would narrow them"
+            } else {
+                "; the intervals are wide mostly where no run has been made (see relative_widths_on_mean): posterior.evaluations spends runs there"
+            };
         }
         if p.effective_samples < 100.0 {
             note += &format!(

@@ -253,7 +253,11 @@ pub struct NoiseModel {
     /// scatter the points independently and 1 when they shift every point alike. Neighbours
     /// in the file order (what the autocorrelation sees) are not the only correlated points:
     /// a packing that flows faster is faster at every station and time. `None` without
-    /// repeats (and in reports written before it was added).
+    /// repeats (and in reports written before it was added). Conservative on two counts: it
+    /// caps the whole sigma, measurement part included (which is right for synthetic data,
+    /// whose residuals are all packing noise, and too cautious where a lab's measurement
+    /// noise is large and independent), and with few repeats it is a noisy estimate of
+    /// which the cap takes the low side.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub common_mode_points: Option<f64>,
 }
@@ -451,6 +455,10 @@ fn log_expected_power(mean: f64, sd: f64, p: f64, nodes: &[(f64, f64)]) -> f64 {
 /// model-based approximate Bayesian computation", Bayesian Analysis 14(2)).
 /// Minus infinity where the surrogate is certain.
 pub fn log_likelihood_variance(mean: f64, sd: f64, nodes: &[(f64, f64)]) -> f64 {
+    if sd.is_nan() || sd <= 1e-12 {
+        // certain (the surrogate clamps its variance at 0): no round-off variance
+        return f64::NEG_INFINITY;
+    }
     let first = log_expected_power(mean, sd, 1.0, nodes);
     let second = log_expected_power(mean, sd, 2.0, nodes);
     // Var = E[L^2] - E[L]^2 = E[L^2] (1 - E[L]^2 / E[L^2]), in logs

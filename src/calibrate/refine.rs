@@ -107,7 +107,8 @@ impl Calibration<'_> {
                 .evaluations_left()
                 .min(self.budget_after_repeats_reserve());
             if left == 0 {
-                break "max_evaluations reached".to_string();
+                break "max_evaluations reached (less the repeats of a new best, held in reserve)"
+                    .to_string();
             }
             if free.is_empty() {
                 break "every coefficient is fixed".to_string();
@@ -122,6 +123,9 @@ impl Calibration<'_> {
                 ^ 0x0a11_ce5e_ed00_0001
                 ^ (self.evaluations.len() as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
             let (points, log_variance) = propose_refinement(&gp, q.min(left), 1024, batch_seed);
+            if !log_variance.is_finite() {
+                break "the surrogate is certain everywhere: no point would teach it".to_string();
+            }
             let common = self.prepared.config.packing_seeds[0];
             let frictions: Vec<[f64; 3]> = points
                 .iter()
@@ -193,6 +197,8 @@ mod tests {
         let mut ev = FunctionEvaluator::new(&misfit, bounds, search, 2);
         BayesianSearch::default().run(&mut ev).unwrap();
         let mut trials: Vec<Trial> = ev.trials();
+        // the search spent its whole budget (it did not stop on its EI tolerance)
+        assert_eq!(trials.len(), search);
         for t in &mut trials {
             t.objective += 1.0; // the surrogate models ln(1 + M)
         }

@@ -591,7 +591,11 @@ pub fn summary_text(r: &Report) -> String {
             );
         }
         if surrogate_bound(p) {
-            s += "  (the intervals are wide mostly where no run has been made: [posterior] evaluations, or --posterior-evaluations, spends runs there)\n";
+            s += if r.refinement.is_some() {
+                "  (the intervals are still wide mostly where no run has been made: more [posterior] evaluations would narrow them)\n"
+            } else {
+                "  (the intervals are wide mostly where no run has been made: [posterior] evaluations, or --posterior-evaluations, spends runs there)\n"
+            };
         }
         if !p.noise.is_empty() {
             s += "  likelihood noise (measurement and packing sigma together; correlated \
@@ -610,7 +614,11 @@ pub fn summary_text(r: &Report) -> String {
                 n.points,
                 n.best_rms / n.sigma
             );
-            if let Some(c) = n.common_mode_points.filter(|&c| c <= n.effective_points) {
+            // capped: the effective points are the common-mode count, below the point count
+            if let Some(c) = n
+                .common_mode_points
+                .filter(|&c| c <= n.effective_points && c < n.points as f64)
+            {
                 s += &format!(
                     "      (capped: the packings shift these points together, as {c:.1} independent ones)\n"
                 );
