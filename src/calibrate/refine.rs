@@ -4,8 +4,9 @@
 //! the surrogate does not know the misfit, integrates over its uncertainty: a region is not
 //! ruled out before a run has been made there. A search aimed at the minimum leaves most of
 //! the box sparsely sampled, so its intervals are wide because the surrogate is unsure, not
-//! because the data allow it (measured: calib/bayes19_profiles at full size had 90 %
-//! intervals of 94/94/76 % of the range integrated, 19/23/15 % on the surrogate's mean).
+//! because the data allow it (measured: calib/bayes19_profiles at full size has 90 %
+//! intervals of 97/94/81 % of the range integrated, 60/80/40 % on the surrogate's mean; 40
+//! refinement runs bring them to 49/81/62 %, calib/bayes19_refined).
 //!
 //! `posterior.evaluations` runs of the budget are therefore held back from the search and
 //! spent afterwards (with whatever the search left unspent), batch by batch, where the likelihood's variance under the surrogate is
