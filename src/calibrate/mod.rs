@@ -245,14 +245,15 @@ pub fn calibrate_with(
         }
         StrategyKind::Bayes => s.max_evaluations,
     };
-    let planned = if prepared.config.posterior.evaluations > 0 {
+    // the refinement spends what the search leaves
+    let held_back = prepared.config.posterior.evaluations;
+    let planned = if held_back > 0 {
         s.max_evaluations
     } else {
         planned
     };
     let progress = Progress::new(planned as u64, quiet);
     let packings = prepare_packings(&prepared, out, &progress)?;
-    let prepared_refinement = prepared.config.posterior.evaluations;
     let mut c = Calibration {
         store: Store::open(out)?,
         steps_per_target: vec![0; prepared.curves.len()],
@@ -263,7 +264,7 @@ pub fn calibrate_with(
         evaluations: Vec::new(),
         progress,
         listener,
-        held_back: prepared_refinement,
+        held_back,
     };
     let search_log = c.search()?;
     let mut noise = c.repeat_best()?;
@@ -393,28 +394,15 @@ fn label(f: [f64; 3]) -> String {
 }
 
 impl Calibration<'_> {
-    /// Evaluations left to the search or the refinement: the budget less the repeats the
-    /// current best is still owed on the other packing seeds and what is held back.
+    /// Evaluations left to the search or the refinement: the budget less the repeats on the
+    /// other packing seeds (reserved for the best, also for a best the refinement finds after
+    /// the search's best was repeated) and what is held back.
     fn evaluations_left(&self) -> usize {
         let cfg = &self.prepared.config;
-        let reserved = self.repeats_owed().saturating_add(self.held_back);
+        let reserved = (self.groups() - 1).saturating_add(self.held_back);
         cfg.search
             .max_evaluations
             .saturating_sub(reserved.saturating_add(self.evaluations.len()))
-    }
-
-    /// Repeats of the current best on the other packing groups not yet made.
-    fn repeats_owed(&self) -> usize {
-        let owed = self.groups() - 1;
-        let Some(best) = self.best() else {
-            return owed;
-        };
-        let made = self
-            .evaluations
-            .iter()
-            .filter(|e| e.stage == Stage::Repeat && e.friction == best.friction)
-            .count();
-        owed.saturating_sub(made)
     }
 
     /// Best complete evaluation on the common packing.
@@ -891,11 +879,10 @@ impl Calibration<'_> {
             note += "; the best fit misses by more than the noise explains, so sigma was scaled up to its RMS (a model error or an underestimated noise)";
         }
         if surrogate_bound(&p) {
-            note += if cfg.posterior.evaluations > 0 {
-                "; the intervals are still wide mostly where no run has been made (see relative_widths_on_mean): more posterior.evaluations would narrow them"
-            } else {
-                "; the intervals are wide mostly where no run has been made (see relative_widths_on_mean): posterior.evaluations spends runs there"
-            };
+            note += &format!(
+                "; {} (see relative_widths_on_mean)",
+                unexplored_hint(cfg.posterior.evaluations > 0)
+            );
         }
         if p.effective_samples < 100.0 {
             note += &format!(

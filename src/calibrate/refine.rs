@@ -80,15 +80,6 @@ pub fn propose_refinement(gp: &Gp, q: usize, candidates: usize, seed: u64) -> (V
 }
 
 impl Calibration<'_> {
-    /// Evaluations left with the repeats of a new best reserved, whether or not the best
-    /// changes.
-    fn budget_after_repeats_reserve(&self) -> usize {
-        let cfg = &self.prepared.config;
-        cfg.search
-            .max_evaluations
-            .saturating_sub(self.evaluations.len() + self.groups() - 1)
-    }
-
     /// Spends what is left of the budget after the search and the repeats where the posterior
     /// is least certain (see the module's documentation).
     pub(super) fn refine_posterior(&mut self) -> Result<Option<Refinement>> {
@@ -104,9 +95,7 @@ impl Calibration<'_> {
         let stopped_by = loop {
             // the repeats' share stays in reserve for a best the refinement may find, so
             // that max_evaluations holds whatever the last batch gives
-            let left = self
-                .evaluations_left()
-                .min(self.budget_after_repeats_reserve());
+            let left = self.evaluations_left();
             if left == 0 {
                 break "max_evaluations reached (less the repeats of a new best, held in reserve)"
                     .to_string();

@@ -591,11 +591,7 @@ pub fn summary_text(r: &Report) -> String {
             );
         }
         if surrogate_bound(p) {
-            s += if r.refinement.is_some() {
-                "  (the intervals are still wide mostly where no run has been made: more [posterior] evaluations would narrow them)\n"
-            } else {
-                "  (the intervals are wide mostly where no run has been made: [posterior] evaluations, or --posterior-evaluations, spends runs there)\n"
-            };
+            s += &format!("  ({})\n", unexplored_hint(r.refinement.is_some()));
         }
         if !p.noise.is_empty() {
             s += "  likelihood noise (measurement and packing sigma together; correlated \
@@ -664,4 +660,14 @@ pub fn surrogate_bound(p: &posterior::Posterior) -> bool {
     let sum = |w: [f64; 3]| w.iter().sum::<f64>();
     p.relative_widths_on_mean
         .is_some_and(|on_mean| sum(p.relative_widths) > 1.5 * sum(on_mean))
+}
+
+/// What to do when the intervals are wide mostly where no run has been made
+/// ([`surrogate_bound`]), with or without a refinement already run.
+pub fn unexplored_hint(refined: bool) -> &'static str {
+    if refined {
+        "the intervals are still wide mostly where no run has been made: more posterior.evaluations would narrow them"
+    } else {
+        "the intervals are wide mostly where no run has been made: posterior.evaluations (--posterior-evaluations) spends runs there"
+    }
 }
