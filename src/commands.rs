@@ -453,15 +453,18 @@ fn scene_of_report(
 /// Command-line settings that override a calibration config's (`calibrate`'s flags).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct CalibrateOverrides {
-    /// Measured velocity profiles CSV `t,x,y,u[,sigma]`, one per --angle in order (or none).
+    /// Measured velocity profiles CSV `t,x,y,u[,sigma]`, one per --angle in order (or none); repeated
+    /// experiments as a comma-separated list.
     #[arg(long)]
-    pub profiles: Vec<PathBuf>,
-    /// Measured tracer paths CSV `id,t,x,y[,sigma]`, one per --angle in order (or none).
+    pub profiles: Vec<String>,
+    /// Measured tracer paths CSV `id,t,x,y[,sigma]`, one per --angle in order (or none); repeated
+    /// experiments as a comma-separated list.
     #[arg(long)]
-    pub tracers: Vec<PathBuf>,
-    /// Measured front positions CSV `t,x_front[,sigma]`, one per --angle in order (or none).
+    pub tracers: Vec<String>,
+    /// Measured front positions CSV `t,x_front[,sigma]`, one per --angle in order (or none); repeated
+    /// experiments as a comma-separated list.
     #[arg(long)]
-    pub front: Vec<PathBuf>,
+    pub front: Vec<String>,
     /// Worker threads (0 = one per core; at most the number of cores), overriding the config.
     #[arg(long)]
     pub workers: Option<usize>,
@@ -499,7 +502,7 @@ pub struct CalibrateOverrides {
 /// `flumecal calibrate`: assembles and validates the configuration, then calibrates.
 pub fn calibrate(
     angles: &[f64],
-    data: &[PathBuf],
+    data: &[String],
     config: Option<&Path>,
     out: &Path,
     overrides: CalibrateOverrides,
@@ -519,7 +522,7 @@ pub fn calibrate(
         slurm_args,
         force,
     } = overrides;
-    use crate::calibrate::config::{CalibrationConfig, Target};
+    use crate::calibrate::config::{CalibrationConfig, Files, Target};
     let mut cfg = match config {
         Some(p) => CalibrationConfig::from_file(p)?,
         None => CalibrationConfig::default(),
@@ -556,10 +559,11 @@ pub fn calibrate(
             .zip(data)
             .enumerate()
             .map(|(k, (&angle, d))| Target {
-                profiles: profiles.get(k).cloned(),
-                tracers: tracers.get(k).cloned(),
-                front: front.get(k).cloned(),
-                ..Target::area(angle, d.clone())
+                angle,
+                data: Files::from_list(d),
+                profiles: profiles.get(k).map(|f| Files::from_list(f)),
+                tracers: tracers.get(k).map(|f| Files::from_list(f)),
+                front: front.get(k).map(|f| Files::from_list(f)),
             })
             .collect();
     }

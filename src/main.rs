@@ -121,9 +121,10 @@ enum Command {
         /// Tilt (degrees) of a measured curve; repeat with --data for a joint calibration.
         #[arg(long, allow_negative_numbers = true)]
         angle: Vec<f64>,
-        /// Measured curve CSV `t,area_ratio`, one per --angle, in the same order.
+        /// Measured curve CSV `t,area_ratio[,sigma]`, one per --angle, in the same order;
+        /// repeated experiments at one angle as a comma-separated list (`r1.csv,r2.csv,r3.csv`).
         #[arg(long)]
-        data: Vec<PathBuf>,
+        data: Vec<String>,
         /// Calibration TOML (scene, bounds, search, packing seeds, targets).
         #[arg(long)]
         config: Option<PathBuf>,

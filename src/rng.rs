@@ -26,6 +26,13 @@ impl SplitMix64 {
     pub fn uniform(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
+
+    /// Standard normal, by the Box-Muller transform (Box & Muller 1958), one of each pair.
+    pub fn normal(&mut self) -> f64 {
+        let u = 1.0 - self.uniform(); // in (0, 1]: ln u is finite
+        let v = self.uniform();
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
 }
 
 #[cfg(test)]
@@ -40,5 +47,15 @@ mod tests {
         assert_eq!(r.next_u64(), 3203168211198807973);
         let mean: f64 = (0..10_000).map(|_| r.uniform()).sum::<f64>() / 10_000.0;
         assert!((mean - 0.5).abs() < 0.01, "mean {mean}");
+    }
+
+    #[test]
+    fn normal_draws_have_mean_0_and_variance_1() {
+        // 40 000 draws: the mean within 4 standard errors (0.02), the variance within 3 %
+        let mut r = SplitMix64::new(5);
+        let v: Vec<f64> = (0..40_000).map(|_| r.normal()).collect();
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64;
+        assert!(mean.abs() < 0.02 && (var - 1.0).abs() < 0.03, "{mean} {var}");
     }
 }

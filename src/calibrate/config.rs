@@ -6,34 +6,90 @@ use super::strategy::StrategyKind;
 use crate::contact::{validate_friction, MAX_FRICTION};
 use crate::error::{Error, Result};
 use crate::flume::{parse_toml, validate_angle, Scene};
-use crate::measure::curve::{read_area_curve, AreaCurve};
-use crate::measure::front::read_front;
+use crate::measure::curve::AreaCurve;
 use crate::measure::observables::{Observable, Observations};
-use crate::measure::profiles::read_measured_profiles;
-use crate::measure::trajectories::read_tracers;
+use crate::measure::repeats::{mean_curve, mean_front, mean_profiles, mean_tracers, LabScatter};
 use crate::measure::velocity::WallFilter;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+/// One measured file, or the files of repeated experiments (one per repeat, measured at
+/// the same times and places): a string or a list of strings in TOML and JSON.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Files(pub Vec<PathBuf>);
+
+impl Files {
+    /// The first file (the only one without repeats): what messages about a point name.
+    pub fn first(&self) -> &PathBuf {
+        &self.0[0]
+    }
+
+    /// Every file, in order.
+    pub fn iter(&self) -> std::slice::Iter<'_, PathBuf> {
+        self.0.iter()
+    }
+
+    /// Parses a command-line value: files separated by commas.
+    pub fn from_list(list: &str) -> Self {
+        Files(list.split(',').map(|f| PathBuf::from(f.trim())).collect())
+    }
+}
+
+impl From<PathBuf> for Files {
+    fn from(p: PathBuf) -> Self {
+        Files(vec![p])
+    }
+}
+
+impl Serialize for Files {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self.0.as_slice() {
+            [one] => one.serialize(s),
+            many => many.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Files {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum OneOrMany {
+            One(PathBuf),
+            Many(Vec<PathBuf>),
+        }
+        match OneOrMany::deserialize(d) {
+            Ok(OneOrMany::One(p)) => Ok(Files(vec![p])),
+            Ok(OneOrMany::Many(v)) if v.is_empty() => Err(serde::de::Error::custom(
+                "an empty list of files: give one file, or one per repeated experiment",
+            )),
+            Ok(OneOrMany::Many(v)) => Ok(Files(v)),
+            Err(_) => Err(serde::de::Error::custom(
+                "expected a file name or a list of file names (one per repeated experiment)",
+            )),
+        }
+    }
+}
+
 /// The measurements at one tilt: the A(t) curve, and optionally PTV profiles, tracer paths
-/// and the front.
+/// and the front; each observable one file, or one per repeated experiment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Target {
     /// Tilt (degrees).
     pub angle: f64,
     /// CSV `t,area_ratio[,sigma]` (relative to the config file's folder when read from TOML).
-    pub data: PathBuf,
+    pub data: Files,
     /// CSV `t,x,y,u[,sigma]` of measured velocity depth profiles.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub profiles: Option<PathBuf>,
+    pub profiles: Option<Files>,
     /// CSV `id,t,x,y[,sigma]` of tracer paths (the t = 0 rows pick the spheres).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub tracers: Option<PathBuf>,
+    pub tracers: Option<Files>,
     /// CSV `t,x_front[,sigma]` of the front position.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub front: Option<PathBuf>,
+    pub front: Option<Files>,
 }
 
 impl Target {
@@ -41,7 +97,7 @@ impl Target {
     pub fn area(angle: f64, data: impl Into<PathBuf>) -> Self {
         Target {
             angle,
-            data: data.into(),
+            data: Files(vec![data.into()]),
             profiles: None,
             tracers: None,
             front: None,
@@ -49,12 +105,22 @@ impl Target {
     }
 
     /// The files of the observables beyond A(t) (profiles, tracers, front).
-    pub fn extra_files(&self) -> [Option<&PathBuf>; 3] {
+    pub fn extra_files(&self) -> [Option<&Files>; 3] {
         [
             self.profiles.as_ref(),
             self.tracers.as_ref(),
             self.front.as_ref(),
         ]
+    }
+
+    /// Every file of every observable with its observable, A(t) first.
+    pub fn all_files(&self) -> Vec<(Observable, &PathBuf)> {
+        let mut out: Vec<(Observable, &PathBuf)> =
+            self.data.iter().map(|f| (Observable::Area, f)).collect();
+        for (kind, files) in Observable::EXTRA.into_iter().zip(self.extra_files()) {
+            out.extend(files.into_iter().flat_map(|f| f.iter().map(move |p| (kind, p))));
+        }
+        out
     }
 }
 
@@ -279,9 +345,13 @@ pub struct Prepared {
     pub curves: Vec<AreaCurve>,
     /// The other observables of each target (empty ones for A(t) alone).
     pub observations: Vec<Arc<Observations>>,
-    /// Measurement sigma of each target's observables: area, profiles, tracers, front (the
-    /// file's `sigma` column, else the configured one).
+    /// Measurement sigma of each target's observables: area, profiles, tracers, front (of
+    /// the repeats' mean where there are repeats, else the file's `sigma` column, else the
+    /// configured one).
     pub sigmas: Vec<[f64; 4]>,
+    /// The lab's scatter between repeated experiments of each target's observables (area,
+    /// profiles, tracers, front; `None` where one file was given).
+    pub scatter: Vec<[Option<LabScatter>; 4]>,
 }
 
 impl CalibrationConfig {
@@ -291,7 +361,7 @@ impl CalibrationConfig {
         let mut c: CalibrationConfig = parse_toml(path, &text)?;
         let base = path.parent().unwrap_or(Path::new("."));
         for t in &mut c.targets {
-            for f in [
+            for files in [
                 Some(&mut t.data),
                 t.profiles.as_mut(),
                 t.tracers.as_mut(),
@@ -300,8 +370,10 @@ impl CalibrationConfig {
             .into_iter()
             .flatten()
             {
-                if f.is_relative() {
-                    *f = base.join(&*f);
+                for f in &mut files.0 {
+                    if f.is_relative() {
+                        *f = base.join(&*f);
+                    }
                 }
             }
         }
@@ -318,11 +390,13 @@ impl CalibrationConfig {
     /// Checks every setting, then loads and checks every measured curve.
     pub fn prepare(self) -> Result<Prepared> {
         self.validate()?;
-        let mut curves = self
-            .targets
-            .iter()
-            .map(|t| read_area_curve(&t.data))
-            .collect::<Result<Vec<_>>>()?;
+        let mut curves = Vec::new();
+        let mut area_scatter = Vec::new();
+        for t in &self.targets {
+            let (curve, scatter) = mean_curve(&t.data.0)?;
+            curves.push(curve);
+            area_scatter.push(scatter);
+        }
         if let Some(end) = self.search.window_end {
             for c in &mut curves {
                 let keep = c.times.partition_point(|&t| t <= end + 1e-12);
@@ -345,19 +419,26 @@ impl CalibrationConfig {
         }
         let mut observations = Vec::new();
         let mut sigmas = Vec::new();
-        for (t, curve) in self.targets.iter().zip(&curves) {
-            let obs = self.observations_of(t, curve.end_time())?;
+        let mut scatter = Vec::new();
+        for ((t, curve), area) in self.targets.iter().zip(&curves).zip(area_scatter) {
+            let (obs, [p, tr, f]) = self.observations_of(t, curve.end_time())?;
             let o = &self.observables;
-            let area = curve.measurement_sigma().unwrap_or(self.area_sigma());
+            let of_mean = |s: Option<LabScatter>| s.map(|s| s.sigma_of_mean());
             sigmas.push([
-                area,
-                obs.file_sigma(Observable::Profiles)
+                of_mean(area)
+                    .or(curve.measurement_sigma())
+                    .unwrap_or(self.area_sigma()),
+                of_mean(p)
+                    .or(obs.file_sigma(Observable::Profiles))
                     .unwrap_or(o.velocity_sigma),
-                obs.file_sigma(Observable::Tracers)
+                of_mean(tr)
+                    .or(obs.file_sigma(Observable::Tracers))
                     .unwrap_or(o.position_sigma),
-                obs.file_sigma(Observable::Front)
+                of_mean(f)
+                    .or(obs.file_sigma(Observable::Front))
                     .unwrap_or(o.position_sigma),
             ]);
+            scatter.push([area, p, tr, f]);
             observations.push(Arc::new(obs));
         }
         Ok(Prepared {
@@ -365,6 +446,7 @@ impl CalibrationConfig {
             curves,
             observations,
             sigmas,
+            scatter,
         })
     }
 
@@ -377,12 +459,18 @@ impl CalibrationConfig {
             .unwrap_or(DEFAULT_AREA_SIGMA)
     }
 
-    /// Loads and checks the observables beyond A(t) of target `t`, whose run ends at
-    /// `run_end` (s, the last A(t) time kept); with a window, later points are left out.
-    fn observations_of(&self, t: &Target, run_end: f64) -> Result<Observations> {
+    /// Loads and checks the observables beyond A(t) of target `t` (the repeats' mean, with
+    /// the repeats' scatter of profiles, tracers and front), whose run ends at `run_end` (s,
+    /// the last A(t) time kept); with a window, later points are left out.
+    fn observations_of(
+        &self,
+        t: &Target,
+        run_end: f64,
+    ) -> Result<(Observations, [Option<LabScatter>; 3])> {
         let scene = &self.scene;
+        let mut scatter = [None; 3];
         let mut obs = Observations {
-            files: t.extra_files().map(|f| f.cloned()),
+            files: t.extra_files().map(|f| f.map(|f| f.first().clone())),
             diameter: scene.spheres.diameter,
             wall: WallFilter {
                 wall_z: 0.0,
@@ -410,8 +498,11 @@ impl CalibrationConfig {
                 ))
             }
         };
-        if let Some(f) = &t.profiles {
-            for p in read_measured_profiles(f)? {
+        if let Some(files) = &t.profiles {
+            let f = files.first();
+            let (points, s) = mean_profiles(&files.0)?;
+            scatter[0] = s;
+            for p in points {
                 if !(p.x > 0.0 && p.x <= obs.gate_x) {
                     return Err(Error::input(
                         f,
@@ -444,8 +535,11 @@ impl CalibrationConfig {
                 }
             }
         }
-        if let Some(f) = &t.tracers {
-            for mut tr in read_tracers(f)? {
+        if let Some(files) = &t.tracers {
+            let f = files.first();
+            let (tracers, s) = mean_tracers(&files.0)?;
+            scatter[1] = s;
+            for mut tr in tracers {
                 let mut keep = Vec::new();
                 for (&(time, q), &line) in tr.path.iter().zip(&tr.lines) {
                     if !past(f, line, &format!("tracer {}'s point", tr.id), time)? {
@@ -465,14 +559,17 @@ impl CalibrationConfig {
                 ));
             }
         }
-        if let Some(f) = &t.front {
-            for p in read_front(f)? {
+        if let Some(files) = &t.front {
+            let f = files.first();
+            let (front, s) = mean_front(&files.0)?;
+            scatter[2] = s;
+            for p in front {
                 if !past(f, p.line, "the front", p.t)? {
                     obs.front.push(p);
                 }
             }
         }
-        Ok(obs)
+        Ok((obs, scatter))
     }
 
     /// Checks the settings (not the data files).

@@ -809,7 +809,8 @@ impl Calibration<'_> {
                     ensemble,
                     &residuals,
                 )
-                .with_common_mode(posterior::common_mode_points(&pairs));
+                .with_common_mode(posterior::common_mode_points(&pairs))
+                .with_lab_scatter(self.prepared.scatter[t][slot], ensemble);
                 model.observable = kind;
                 models.push((t, slot, model));
             }

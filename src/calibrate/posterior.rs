@@ -260,6 +260,16 @@ pub struct NoiseModel {
     /// which the cap takes the low side.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub common_mode_points: Option<f64>,
+    /// Repeated lab experiments whose mean is compared (absent for one file). Their scatter
+    /// holds the lab's measurement noise and its packing variation alike, so then
+    /// `measurement_sigma` is the scatter of their mean, `lab_sigma / sqrt(lab_repeats)`,
+    /// and `predicted_sigma = sqrt(measurement^2 + packing^2 / k)`: the simulated packing
+    /// variance enters for the simulated side only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lab_repeats: Option<usize>,
+    /// Standard deviation of one lab repeat about the repeats' mean, pooled over the points.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lab_sigma: Option<f64>,
 }
 
 impl NoiseModel {
@@ -299,7 +309,29 @@ impl NoiseModel {
             autocorrelation: rho,
             effective_points: effective,
             common_mode_points: None,
+            lab_repeats: None,
+            lab_sigma: None,
         }
+    }
+
+    /// The model of a measurement that is the mean of repeated lab experiments with
+    /// `scatter` (see [`Self::lab_repeats`]), the simulated side the mean of `ensemble`
+    /// packings; unchanged for `None`.
+    pub fn with_lab_scatter(
+        mut self,
+        scatter: Option<crate::measure::repeats::LabScatter>,
+        ensemble: usize,
+    ) -> Self {
+        if let Some(s) = scatter {
+            self.measurement_sigma = s.sigma_of_mean();
+            self.predicted_sigma = (self.measurement_sigma.powi(2)
+                + self.packing_sigma.powi(2) / ensemble.max(1) as f64)
+                .sqrt();
+            self.sigma = self.predicted_sigma.max(self.best_rms).max(1e-6);
+            self.lab_repeats = Some(s.repeats);
+            self.lab_sigma = Some(s.sigma);
+        }
+        self
     }
 
     /// The model with its effective points capped by the common mode of the packing noise,
@@ -694,6 +726,28 @@ mod tests {
         let m = NoiseModel::new(19.0, 0.0, (0.0, 0), 1, &a).with_common_mode(Some(80.0));
         assert_eq!(m.effective_points, 40.0);
         assert_eq!(common_mode_points(&[]), None);
+    }
+
+    #[test]
+    fn lab_repeats_replace_the_datas_packing_noise_by_their_own_scatter() {
+        // three repeats scattering by 0.006 each: their mean by 0.006 / sqrt 3; the simulated
+        // packing noise 0.004 enters once, for the simulated side: sqrt(12 + 16) x 1e-3
+        let scatter = crate::measure::repeats::LabScatter {
+            repeats: 3,
+            sigma: 0.006,
+        };
+        let m = NoiseModel::new(19.0, 0.001, (0.004, 1), 1, &[0.0; 4])
+            .with_lab_scatter(Some(scatter), 1);
+        assert!((m.measurement_sigma - 0.006 / 3f64.sqrt()).abs() < 1e-15);
+        assert!((m.predicted_sigma - 28f64.sqrt() * 1e-3).abs() < 1e-15);
+        assert_eq!((m.lab_repeats, m.lab_sigma), (Some(3), Some(0.006)));
+        // with an ensemble of 4 the simulated part is divided by 4
+        let m4 = NoiseModel::new(19.0, 0.001, (0.004, 1), 4, &[0.0; 4])
+            .with_lab_scatter(Some(scatter), 4);
+        assert!((m4.predicted_sigma - 16f64.sqrt() * 1e-3).abs() < 1e-15);
+        // no repeats: unchanged
+        let one = NoiseModel::new(19.0, 0.001, (0.004, 1), 1, &[0.0; 4]);
+        assert_eq!(one.clone().with_lab_scatter(None, 1), one);
     }
 
     #[test]

@@ -111,7 +111,7 @@ pub struct Best {
 pub struct TargetRecord {
     /// Tilt (degrees).
     pub angle: f64,
-    /// The data file.
+    /// The A(t) data file (the first repeat's).
     pub data: PathBuf,
     /// SHA-256 of the file's bytes.
     pub sha256: String,
@@ -119,7 +119,7 @@ pub struct TargetRecord {
     pub points: usize,
     /// Last measured time (s): the runs end there.
     pub end_time: f64,
-    /// The files of the other observables.
+    /// The files of the other observables and of the further repeats, in the config's order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub observations: Vec<ObservationRecord>,
 }
@@ -276,20 +276,19 @@ impl Calibration<'_> {
                 let hash = |f: &Path| -> Result<String> {
                     Ok(sha256_hex(&std::fs::read(f).map_err(|e| Error::io(f, e))?))
                 };
+                // every file but the first A(t) repeat, which `data` names
                 let mut observations = Vec::new();
-                for (kind, file) in Observable::EXTRA.into_iter().zip(t.extra_files()) {
-                    if let Some(file) = file {
-                        observations.push(ObservationRecord {
-                            observable: kind,
-                            file: file.clone(),
-                            sha256: hash(file)?,
-                        });
-                    }
+                for (kind, file) in t.all_files().into_iter().skip(1) {
+                    observations.push(ObservationRecord {
+                        observable: kind,
+                        file: file.clone(),
+                        sha256: hash(file)?,
+                    });
                 }
                 Ok(TargetRecord {
                     angle: t.angle,
-                    data: t.data.clone(),
-                    sha256: hash(&t.data)?,
+                    data: t.data.first().clone(),
+                    sha256: hash(t.data.first())?,
                     points: c.times.len(),
                     end_time: c.end_time(),
                     observations,
@@ -610,6 +609,11 @@ pub fn summary_text(r: &Report) -> String {
                 n.points,
                 n.best_rms / n.sigma
             );
+            if let (Some(k), Some(lab)) = (n.lab_repeats, n.lab_sigma) {
+                s += &format!(
+                    "      (measurement: the scatter of the mean of {k} lab repeats, {lab:.4} each; packing: the simulated side only)\n"
+                );
+            }
             // capped: the effective points are the common-mode count, below the point count
             if let Some(c) = n
                 .common_mode_points

@@ -12,6 +12,7 @@ pub mod front;
 pub mod observables;
 pub mod overlap;
 pub mod profiles;
+pub mod repeats;
 pub mod trajectories;
 pub mod velocity;
 

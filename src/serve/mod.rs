@@ -497,11 +497,17 @@ fn check_paths(cfg: &CalibrationConfig, input: &Path) -> std::result::Result<(),
                 .any(|c| matches!(c, std::path::Component::ParentDir))
     };
     for (k, t) in cfg.targets.iter().enumerate() {
-        if !inside(&t.data) {
-            return Err(format!(
-                "targets[{k}].data: `{}` is not an uploaded file (name files as they are uploaded, no folders)",
-                t.data.strip_prefix(input).unwrap_or(&t.data).display()
-            ));
+        for (kind, f) in t.all_files() {
+            if !inside(f) {
+                let key = match kind {
+                    crate::measure::observables::Observable::Area => "data",
+                    other => other.name(),
+                };
+                return Err(format!(
+                    "targets[{k}].{key}: `{}` is not an uploaded file (name files as they are uploaded, no folders)",
+                    f.strip_prefix(input).unwrap_or(f).display()
+                ));
+            }
         }
     }
     if let Some(d) = &cfg.packing_dir {
