@@ -324,50 +324,69 @@ pub fn trajectories(
     Ok((files, Some(warning)))
 }
 
-/// The scene of a forward run: from `--scene` (or the default scene) with `--angle` and
-/// `--friction`; with a calibration report, the report's own scene (or `--scene`) with its
-/// best friction, at the report's calibrated angle (`--angle` when it has several).
+/// The scene of a forward run and where its friction comes from: from `--scene` (or the
+/// default scene) with `--angle` and `--friction`; with a calibration report, the report's
+/// own scene (or `--scene`) with its headline friction (the posterior median where it has a
+/// posterior, else its best evaluation), at the report's calibrated angle (`--angle` when it
+/// has several).
 pub fn forward_scene(
     scene: Option<&Path>,
     angle: Option<f64>,
     friction: Option<Friction>,
     report: Option<&Path>,
-) -> Result<Scene> {
+) -> Result<(Scene, String)> {
     let Some(report) = report else {
         let scene = load_scene(scene, angle)?;
         return match friction {
-            Some(f) => scene.with_friction(f),
-            None => Ok(scene),
+            Some(f) => Ok((scene.with_friction(f)?, "--friction".into())),
+            None => Ok((
+                scene,
+                "the scene's defaults: give --friction or --report to choose".into(),
+            )),
         };
     };
     let parsed = read_report(report)?;
-    let best = parsed
-        .best
-        .ok_or_else(|| {
-            Error::input(
+    let (point, source) = match (parsed.headline, parsed.best) {
+        (Some(h), _) => (h.friction, h.source),
+        (None, Some(b)) => (b.friction, "best evaluation".to_string()),
+        (None, None) => {
+            return Err(Error::input(
                 report,
                 0,
-                "best.friction",
+                "best_evaluation.friction",
                 "missing: is this a flumecal calibration report.json?",
-            )
-        })?
-        .friction;
+            ))
+        }
+    };
     let angle = report_angle(report, &parsed.config, angle)?;
     let scene = match scene {
         Some(path) => load_scene(Some(path), angle)?,
         None => scene_of_report(report, parsed.config, angle)?,
     };
-    scene.with_friction(best)
+    Ok((
+        scene.with_friction(point)?,
+        format!("the {source} of {}", report.display()),
+    ))
 }
 
 /// The parts of a calibration report.json that a forward run reads, typed (a report's other
 /// fields are ignored, so any version's report with these fields is read).
 #[derive(Debug, serde::Deserialize)]
 struct ForwardReport {
-    /// The best fit.
+    /// The friction the report answers with (reports since 0.7).
+    headline: Option<ForwardHeadline>,
+    /// The best evaluated run (`best` before 0.7).
+    #[serde(alias = "best_evaluation")]
     best: Option<ForwardBest>,
     /// The configuration it was calibrated with.
     config: Option<ForwardConfig>,
+}
+
+/// `headline` of a report: its friction and where it comes from.
+#[derive(Debug, serde::Deserialize)]
+struct ForwardHeadline {
+    friction: Friction,
+    source: String,
 }
 
 /// `best` of a report: its friction, three numbers f_ss, f_sb, f_sw.

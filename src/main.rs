@@ -254,7 +254,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             quiet,
         } => {
             commands::use_threads(threads)?;
-            let scene =
+            let (scene, source) =
                 commands::forward_scene(scene.as_deref(), angle, friction, report.as_deref())?;
             let options = ForwardOptions {
                 until,
@@ -267,17 +267,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 ..Default::default()
             };
             let f = scene.pairs.friction();
-            let source = match (&report, &friction) {
-                (Some(r), _) => format!("the best of {}", r.display()),
-                (None, Some(_)) => "--friction".to_string(),
-                (None, None) => "the scene's defaults".to_string(),
-            };
-            let advice = if report.is_none() && friction.is_none() {
-                ": give --friction or --report to choose"
-            } else {
-                ""
-            };
-            eprintln!("friction: {f} ({source}{advice})");
+            eprintln!("friction: {f} ({source})");
             if let Some(w) = commands::packing_angle_warning(&packing, &scene) {
                 eprintln!("warning: {w}");
             }

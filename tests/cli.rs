@@ -284,7 +284,7 @@ fn kill_9_loses_only_runs_in_flight_and_the_rerun_matches_an_uninterrupted_one()
         "stored {stored}, reused {}",
         b["reused"]
     );
-    assert_eq!(a["best"], b["best"]);
+    assert_eq!(a["best_evaluation"], b["best_evaluation"]);
     assert_eq!(a["noise_floor"], b["noise_floor"]);
     let objectives = |r: &serde_json::Value| {
         r["evaluations"]
@@ -344,7 +344,7 @@ fn a_second_calibration_on_the_same_folder_is_refused() {
     );
     assert!(first.wait().unwrap().success());
     // the first finished undisturbed: its report is complete and valid
-    assert!(report(&out)["best"]["friction"].is_array());
+    assert!(report(&out)["best_evaluation"]["friction"].is_array());
 }
 
 #[test]
@@ -447,7 +447,7 @@ fn simulate_takes_the_friction_from_a_calibration_report() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert_fails(&o, 2, &["fake-report.json", "best.friction"]);
+    assert_fails(&o, 2, &["fake-report.json", "best_evaluation.friction"]);
 }
 
 #[test]

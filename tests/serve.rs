@@ -287,7 +287,7 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
     assert_eq!(code, 200);
     let report = json(&report);
     assert_eq!(report["evaluations"].as_array().unwrap().len(), 5);
-    assert_eq!(done["best"]["friction"], report["best"]["friction"]);
+    assert_eq!(done["best"]["friction"], report["best_evaluation"]["friction"]);
     let mut names = vec!["best", "objective"];
     if !report["posterior"].is_null() {
         names.push("posterior");
@@ -322,7 +322,7 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
         std::thread::sleep(Duration::from_millis(100));
     };
     assert_eq!(status["state"], "done", "{status}");
-    assert_eq!(status["friction"], report["best"]["friction"]);
+    assert_eq!(status["friction"], report["headline"]["friction"]);
     let (code, area) = get(port, &format!("/api/simulations/{sim}/area.csv"));
     assert!(
         code == 200 && area.starts_with("t,area_ratio"),
@@ -428,7 +428,7 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
         .output()
         .unwrap();
     let dom = String::from_utf8_lossy(&o.stdout);
-    let f = report["best"]["friction"].as_array().unwrap();
+    let f = report["best_evaluation"]["friction"].as_array().unwrap();
     let shown = format!(
         "f_ss = {:.4}, f_sb = {:.4}, f_sw = {:.4}",
         f[0].as_f64().unwrap(),
@@ -521,7 +521,7 @@ fn a_server_killed_with_kill_9_finishes_its_calibration_after_a_restart_with_the
     // an uninterrupted calibration of the same inputs
     let clean = cli_report(&inputs, "uninterrupted");
     assert_eq!(objectives(&report), objectives(&clean));
-    assert_eq!(report["best"], clean["best"]);
+    assert_eq!(report["best_evaluation"], clean["best_evaluation"]);
     assert_eq!(report["posterior"], clean["posterior"]);
     drop(server);
     let _ = std::fs::remove_dir_all(&inputs.dir);

@@ -192,6 +192,11 @@ pub struct Posterior {
     /// allow it. (Absent in reports written before it was added.)
     #[serde(default)]
     pub relative_widths_on_mean: Option<[f64; 3]>,
+    /// Posterior median of each coefficient (its 50 % quantile): the report's headline
+    /// point, inside every equal-tailed interval by construction. (Absent in reports written
+    /// before it was added.)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub median: Option<[f64; 3]>,
     /// Posterior mean.
     pub mean: [f64; 3],
     /// Posterior standard deviation.
@@ -216,7 +221,15 @@ pub struct Posterior {
     pub surrogate_noise: f64,
     /// How to read it.
     pub note: String,
+    /// Draws from the posterior (systematic resampling of the weighted sample, in sample
+    /// order): what `flumecal predict` runs forward. (Absent in reports written before it
+    /// was added; `predict` then recomputes the posterior from the evaluations.)
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub draws: Vec<[f64; 3]>,
 }
+
+/// Posterior draws a report keeps for predictions.
+pub const STORED_DRAWS: usize = 256;
 
 /// The noise of one observable's residuals at one target, as the likelihood uses it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -393,11 +406,13 @@ pub fn summarise(s: &WeightedSample, bounds: [[f64; 2]; 3], level: f64) -> Poste
     let w = s.weights();
     let tail = 0.5 * (1.0 - level);
     let mut intervals = [[0.0; 2]; 3];
+    let mut median = [0.0; 3];
     let mut mean = [0.0; 3];
     let mut std = [0.0; 3];
     for k in 0..3 {
         let v: Vec<f64> = s.points.iter().map(|p| p[k]).collect();
         intervals[k] = [quantile(&v, &w, tail), quantile(&v, &w, 1.0 - tail)];
+        median[k] = quantile(&v, &w, 0.5);
         mean[k] = v.iter().zip(&w).map(|(x, w)| x * w).sum();
         std[k] = v
             .iter()
@@ -446,6 +461,7 @@ pub fn summarise(s: &WeightedSample, bounds: [[f64; 2]; 3], level: f64) -> Poste
         intervals,
         relative_widths,
         relative_widths_on_mean: Some(relative_widths),
+        median: Some(median),
         mean,
         std,
         map,
@@ -458,6 +474,7 @@ pub fn summarise(s: &WeightedSample, bounds: [[f64; 2]; 3], level: f64) -> Poste
         surrogate_lengths: Vec::new(),
         surrogate_noise: 0.0,
         note: String::new(),
+        draws: s.resample(STORED_DRAWS),
     }
 }
 
@@ -639,6 +656,18 @@ mod tests {
             p.correlation[0][1]
         );
         assert_eq!(p.intervals[2], [0.1, 0.1]);
+        // a Gaussian's median is its mean; the stored draws have its mean and sd (256 draws:
+        // standard error 0.06 sd, 4.4 % on the sd)
+        let median = p.median.unwrap();
+        assert_eq!(p.draws.len(), STORED_DRAWS);
+        for k in 0..2 {
+            assert!((median[k] - mean[k]).abs() < 0.03 * sd[k], "median {k}");
+            let d: Vec<f64> = p.draws.iter().map(|f| f[k]).collect();
+            let m = d.iter().sum::<f64>() / d.len() as f64;
+            let v = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (d.len() - 1) as f64;
+            assert!((m - mean[k]).abs() < 0.25 * sd[k], "draws' mean {k}: {m}");
+            assert!((v.sqrt() / sd[k] - 1.0).abs() < 0.15, "draws' sd {k}: {}", v.sqrt());
+        }
         // the second stage zoomed in: most samples carry weight
         assert!(p.effective_samples > 500.0, "{}", p.effective_samples);
     }

@@ -88,7 +88,45 @@ pub struct Identifiability {
     pub note: String,
 }
 
-/// The best-fit friction set.
+/// The friction a report answers with, and where it comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Headline {
+    /// (f_ss, f_sb, f_sw): what `simulate --report` and the service run forward.
+    pub friction: crate::contact::Friction,
+    /// `"posterior median"` (each coefficient's 50 % quantile, inside every interval) or,
+    /// without a posterior, `"best evaluation"` (the lowest objective on the common packing).
+    pub source: String,
+    /// The posterior's credible intervals at `level` (absent without a posterior).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intervals: Option<[[f64; 2]; 3]>,
+    /// Their credible level.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<f64>,
+}
+
+impl Headline {
+    /// The posterior median with its intervals where there is a posterior, else the best
+    /// evaluation.
+    pub fn of(best: &Best, posterior: Option<&posterior::Posterior>) -> Self {
+        match posterior.and_then(|p| Some((p, p.median?))) {
+            Some((p, median)) => Headline {
+                friction: crate::contact::PerKind(median),
+                source: "posterior median".into(),
+                intervals: Some(p.intervals),
+                level: Some(p.level),
+            },
+            None => Headline {
+                friction: best.friction,
+                source: "best evaluation".into(),
+                intervals: None,
+                level: None,
+            },
+        }
+    }
+}
+
+/// The best evaluated friction set: the lowest objective among the runs on the common
+/// packing (with a posterior, the report's answer is [`Report::headline`] instead).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Best {
     /// (f_ss, f_sb, f_sw).
@@ -144,7 +182,12 @@ pub struct Report {
     pub targets: Vec<TargetRecord>,
     /// The full configuration.
     pub config: CalibrationConfig,
-    /// Best fit.
+    /// The friction the report answers with (absent in reports written before it was
+    /// added: theirs is `best`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub headline: Option<Headline>,
+    /// The best evaluated run (`best_evaluation` in report.json; `best` before 0.7).
+    #[serde(rename = "best_evaluation", alias = "best")]
     pub best: Best,
     /// Noise floor.
     pub noise_floor: NoiseFloor,
@@ -193,6 +236,16 @@ pub struct SearchLog {
     pub batches: Vec<strategy::bayes::BatchLog>,
     /// Why the search ended.
     pub stopped_by: String,
+}
+
+impl Report {
+    /// The friction a forward run takes from this report, and where it comes from.
+    pub fn forward_point(&self) -> (crate::contact::Friction, String) {
+        match &self.headline {
+            Some(h) => (h.friction, h.source.clone()),
+            None => (self.best.friction, "best evaluation".into()),
+        }
+    }
 }
 
 impl Calibration<'_> {
@@ -343,6 +396,11 @@ impl Calibration<'_> {
             posterior: posterior.as_ref().map(|p| p.0.clone()),
             search_log,
             refinement,
+            headline: None,
+        };
+        let report = Report {
+            headline: Some(Headline::of(&report.best, report.posterior.as_ref())),
+            ..report
         };
         io::write_json(&self.out.join("report.json"), &report)?;
         self.plots(&report)?;
@@ -503,6 +561,30 @@ impl Calibration<'_> {
     }
 }
 
+/// The sampled ranges within the noise floor, for a report without a posterior.
+fn identifiability_text(id: &Identifiability) -> String {
+    let names = ["f_ss", "f_sb", "f_sw"];
+    let mut s = format!(
+        "within the noise floor of the best: {} evaluations\n",
+        id.within_noise
+    );
+    for k in 0..3 {
+        let [lo, hi] = id.ranges[k];
+        s += &format!(
+            "  {}: {:.4} .. {:.4} ({:.0} % of the search range)\n",
+            names[k],
+            lo,
+            hi,
+            100.0 * id.relative_ranges[k]
+        );
+    }
+    s += &format!("  ({})\n", id.note);
+    if !id.poorly_determined.is_empty() {
+        s += &format!("poorly determined: {}\n", id.poorly_determined.join(", "));
+    }
+    s
+}
+
 /// Hex SHA-256 of bytes.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::{Digest, Sha256};
@@ -512,11 +594,32 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
         .collect()
 }
 
-/// A human summary of a report.
+/// A human summary of a report: with a posterior it leads with the posterior's answer.
 pub fn summary_text(r: &Report) -> String {
+    let names = ["f_ss", "f_sb", "f_sw"];
+    let mut s = String::new();
+    if let Some(Headline {
+        friction,
+        source,
+        intervals: Some(intervals),
+        level: Some(level),
+    }) = &r.headline
+    {
+        s += &format!(
+            "friction ({source}, {:.0} % credible intervals):\n",
+            100.0 * level
+        );
+        for k in 0..3 {
+            let [lo, hi] = intervals[k];
+            s += &format!(
+                "  {} = {:.4}  ({:.4} .. {:.4})\n",
+                names[k], friction.0[k], lo, hi
+            );
+        }
+    }
     let f = r.best.friction;
-    let mut s = format!(
-        "best friction: f_ss = {:.4}, f_sb = {:.4}, f_sw = {:.4}\nRMS of A/A0: {:.5} (objective {:.3e}); mean over {} packing seeds {:.3e}\nnoise floor (spread over seeds): {:.3e} (std {:.3e})\n",
+    s += &format!(
+        "best evaluation: f_ss = {:.4}, f_sb = {:.4}, f_sw = {:.4}\nRMS of A/A0: {:.5} (objective {:.3e}); mean over {} packing seeds {:.3e}\nnoise floor (spread over seeds): {:.3e} (std {:.3e})\n",
         f.0[0], f.0[1], f.0[2], r.best.rms, r.best.objective, r.noise_floor.seeds.len(), r.noise_floor.mean, r.noise_floor.spread, r.noise_floor.std
     );
     if r.best
@@ -538,27 +641,15 @@ pub fn summary_text(r: &Report) -> String {
             );
         }
     }
-    let names = ["f_ss", "f_sb", "f_sw"];
-    s += &format!(
-        "within the noise floor of the best: {} evaluations\n",
-        r.identifiability.within_noise
-    );
-    for k in 0..3 {
-        let [lo, hi] = r.identifiability.ranges[k];
+    if r.posterior.is_some() {
+        // the posterior answers; the sampled ranges are a secondary reading
+        let [a, b, c] = r.identifiability.relative_ranges.map(|w| 100.0 * w);
         s += &format!(
-            "  {}: {:.4} .. {:.4} ({:.0} % of the search range)\n",
-            names[k],
-            lo,
-            hi,
-            100.0 * r.identifiability.relative_ranges[k]
+            "runs within the noise floor of the best evaluation: {} spanning {a:.0}/{b:.0}/{c:.0} % of the range (report.json identifiability)\n",
+            r.identifiability.within_noise
         );
-    }
-    s += &format!("  ({})\n", r.identifiability.note);
-    if !r.identifiability.poorly_determined.is_empty() {
-        s += &format!(
-            "poorly determined: {}\n",
-            r.identifiability.poorly_determined.join(", ")
-        );
+    } else {
+        s += &identifiability_text(&r.identifiability);
     }
     if let Some(p) = &r.posterior {
         s += &format!(

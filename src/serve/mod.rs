@@ -716,7 +716,7 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
     }
     let mut scene = report.config.scene.clone();
     scene.angle = angle;
-    scene.pairs.set_friction(report.best.friction);
+    scene.pairs.set_friction(report.forward_point().0);
     let seed = report.config.packing_seeds[0];
     let name = format!("a{angle}_s{seed}.csv");
     let packing = [
@@ -753,7 +753,7 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
         id: id.clone(),
         calibration: status.id.clone(),
         state: "running".into(),
-        friction: report.best.friction,
+        friction: report.forward_point().0,
         angle,
         until,
         final_area_ratio: None,
@@ -764,6 +764,7 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
     }
     let data = report.targets[t].data.clone();
     let calibration = status.id.clone();
+    let point_source = report.forward_point().1;
     std::thread::spawn(move || {
         let options = crate::simulate::ForwardOptions {
             until,
@@ -772,7 +773,7 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
             ..Default::default()
         };
         let measured = data.exists().then_some(data.as_path());
-        let source = format!("the best of calibration {calibration}");
+        let source = format!("the {point_source} of calibration {calibration}");
         let request = crate::commands::SimulateRequest {
             scene: &scene,
             packing_path: &packing,
