@@ -603,7 +603,6 @@ pub fn calibrate(
     }
     // the command line's values are checked as the config's are
     cfg.validate()?;
-    use crate::calibrate::slurm::{RunnerKind, SlurmRunner};
     use crate::calibrate::Silent;
     if let Some(kind) = runner {
         cfg.runner.kind = kind;
@@ -614,19 +613,88 @@ pub fn calibrate(
     if let Some(a) = slurm_args {
         cfg.runner.args = a;
     }
-    match cfg.runner.kind {
-        RunnerKind::Local => {
-            let runner = crate::calibrate::runner::LocalPool::new(cfg.search.workers)?;
-            crate::calibrate::calibrate_with(cfg, out, &runner, quiet, &Silent, force)
-        }
+    let runner = runner_of(&cfg.runner, cfg.search.workers, out)?;
+    crate::calibrate::calibrate_with(cfg, out, runner.as_ref(), quiet, &Silent, force)
+}
+
+/// The runner that `settings` ask for, with `out` the folder its jobs go to.
+fn runner_of(
+    settings: &crate::calibrate::slurm::SlurmSettings,
+    workers: usize,
+    out: &Path,
+) -> Result<Box<dyn crate::calibrate::runner::Runner>> {
+    use crate::calibrate::slurm::{RunnerKind, SlurmRunner};
+    Ok(match settings.kind {
+        RunnerKind::Local => Box::new(crate::calibrate::runner::LocalPool::new(workers)?),
         RunnerKind::Slurm => {
             // the tasks run this very binary: it must be where the nodes see it
             let binary =
                 std::env::current_exe().map_err(|e| Error::io(Path::new("flumecal"), e))?;
-            let runner = SlurmRunner::new(out, &binary, cfg.runner.clone())?;
-            crate::calibrate::calibrate_with(cfg, out, &runner, quiet, &Silent, force)
+            Box::new(SlurmRunner::new(out, &binary, settings.clone())?)
+        }
+    })
+}
+
+/// `predict`'s flags beyond the report, angle, draws and A(t).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct PredictOptions {
+    /// Measured velocity profiles CSV `t,x,y,u[,sigma]` (repeats comma-separated): predicted
+    /// at their points.
+    #[arg(long)]
+    pub profiles: Option<String>,
+    /// Measured tracer paths CSV `id,t,x,y[,sigma]` (repeats comma-separated).
+    #[arg(long)]
+    pub tracers: Option<String>,
+    /// Measured front positions CSV `t,x_front[,sigma]` (repeats comma-separated).
+    #[arg(long)]
+    pub front: Option<String>,
+    /// Where the runs execute (default: the calibration's runner).
+    #[arg(long, value_enum)]
+    pub runner: Option<crate::calibrate::slurm::RunnerKind>,
+}
+
+impl PredictOptions {
+    /// The request these flags make with the others (`(samples, packings)`).
+    pub fn request(
+        &self,
+        report: PathBuf,
+        angle: f64,
+        out: PathBuf,
+        (samples, packings): (usize, usize),
+        data: Option<String>,
+        until: Option<f64>,
+    ) -> crate::predict::PredictRequest {
+        use crate::calibrate::config::Files;
+        let files = |f: &Option<String>| f.as_deref().map(Files::from_list);
+        crate::predict::PredictRequest {
+            report,
+            angle,
+            out,
+            samples,
+            packings,
+            data: files(&data),
+            profiles: files(&self.profiles),
+            tracers: files(&self.tracers),
+            front: files(&self.front),
+            until,
         }
     }
+}
+
+/// `flumecal predict`: forward runs at posterior draws with their bands, on the report's
+/// runner unless `runner` says otherwise.
+pub fn predict(
+    request: &crate::predict::PredictRequest,
+    runner: Option<crate::calibrate::slurm::RunnerKind>,
+    quiet: bool,
+) -> Result<crate::predict::Prediction> {
+    let report = crate::predict::read_report(&request.report)?;
+    let mut settings = report.config.runner.clone();
+    if let Some(kind) = runner {
+        settings.kind = kind;
+    }
+    let runner = runner_of(&settings, report.config.search.workers, &request.out)?;
+    crate::predict::predict(request, runner.as_ref(), quiet)
 }
 
 /// `flumecal evaluate --job FILE`: one evaluation of a cluster task.

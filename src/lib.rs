@@ -15,6 +15,7 @@
 //! - [`simulate`]: forward runs with their probes, frames, checkpoints and summary;
 //! - [`measure`]: what the lab measures (projected area, PTV profiles, tracers, the front),
 //!   on frames and in memory;
+//! - [`predict`]: forward runs at posterior draws, bands and their check against measurements;
 //! - [`calibrate`]: the calibration (strategies, surrogate, posterior, local and Slurm runners,
 //!   the report);
 //! - [`serve`]: the HTTP service and its dashboard;
@@ -39,6 +40,7 @@ pub mod io;
 pub mod measure;
 pub mod packing;
 pub mod plot;
+pub mod predict;
 pub mod progress;
 pub mod rng;
 pub mod serve;

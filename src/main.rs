@@ -138,6 +138,39 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Predict an experiment from a calibration's posterior: forward runs at posterior draws
+    /// on several packings, the median and 5-95 % band of every observable, and, with
+    /// measured files, how many measured points fall inside.
+    Predict {
+        /// The calibration's report.json.
+        #[arg(long)]
+        report: PathBuf,
+        /// Tilt (degrees) to predict: a calibrated angle or another one (e.g. held out).
+        #[arg(long, allow_negative_numbers = true)]
+        angle: f64,
+        /// Output folder: runs (resumable), band CSVs and SVGs, prediction.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// Posterior draws (1: the report's headline point alone).
+        #[arg(long, default_value_t = 16)]
+        samples: usize,
+        /// Packings per draw.
+        #[arg(long, default_value_t = 2)]
+        packings: usize,
+        /// Measured A(t)/A0 CSV (repeats as a comma-separated list); without it A(t) is
+        /// predicted every 0.01 s to --until.
+        #[arg(long)]
+        data: Option<String>,
+        /// End time (s) without --data (default: the calibration's first curve's end).
+        #[arg(long)]
+        until: Option<f64>,
+        /// Measurements beyond A(t) and the runner.
+        #[command(flatten)]
+        options: commands::PredictOptions,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Serve calibrations over HTTP: an API and a browser dashboard.
     Serve {
         /// Address to listen on; anything but loopback needs --token.
@@ -304,6 +337,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 commands::calibrate(&angle, &data, config.as_deref(), &out, overrides, quiet)?;
             print!("{}", flumecal::calibrate::summary_text(&report));
             println!("report: {}", out.join("report.json").display());
+        }
+        Command::Predict {
+            report,
+            angle,
+            out,
+            samples,
+            packings,
+            data,
+            until,
+            options,
+            quiet,
+        } => {
+            let request = options.request(report, angle, out, (samples, packings), data, until);
+            let p = commands::predict(&request, options.runner, quiet)?;
+            print!("{}", flumecal::predict::summary_text(&p));
+            println!(
+                "prediction: {}",
+                request.out.join("prediction.json").display()
+            );
         }
         Command::Serve {
             addr,

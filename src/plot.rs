@@ -97,17 +97,94 @@ pub fn plot_area(
         .chain(band.iter().map(|b| b.2));
     let (_, a1) = span(vs.chain([1.0]), (0.0, 1.0));
     render(path, (800, 500), |root| {
-        draw_area(root, simulated, measured, band, title, (t1, a1))
+        let series = (simulated, measured, band);
+        draw_area(root, series, ("spread over packing seeds", title), (t1, a1))
     })
 }
 
-/// The body of [`plot_area`] on a drawing area; `(t1, a1)` the axes' upper ends.
+/// A prediction of A/A0 against t (s): the `median` line, the `band` (t, low, high) labelled
+/// `band_label`, and the `measured` points where given.
+pub fn plot_area_band(
+    path: &Path,
+    median: &[(f64, f64)],
+    measured: Option<&[(f64, f64)]>,
+    band: &[(f64, f64, f64)],
+    band_label: &str,
+    title: &str,
+) -> Result<()> {
+    let measured = measured.unwrap_or(&[]);
+    let (_, t1) = span(median.iter().map(|p| p.0), (0.0, 1.0));
+    let (_, a1) = span(band.iter().map(|b| b.2).chain([1.0]), (0.0, 1.0));
+    render(path, (800, 500), |root| {
+        draw_area(root, (median, measured, band), (band_label, title), (t1, a1))
+    })
+}
+
+/// Values point by point (x: the point's rank in its file): the `median` line, the `band`
+/// (x, low, high) and the `measured` points, `y_desc` naming the value and its unit.
+pub fn plot_band(
+    path: &Path,
+    median: &[(f64, f64)],
+    measured: Option<&[(f64, f64)]>,
+    band: &[(f64, f64, f64)],
+    y_desc: &str,
+    title: &str,
+) -> Result<()> {
+    let measured = measured.unwrap_or(&[]);
+    let (x0, x1) = span(median.iter().map(|p| p.0), (0.0, 1.0));
+    let (y0, y1) = span(
+        band.iter()
+            .flat_map(|b| [b.1, b.2])
+            .chain(measured.iter().map(|p| p.1)),
+        (0.0, 1.0),
+    );
+    render(path, (900, 500), |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 20))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(65)
+            .build_cartesian_2d(x0..x1.max(x0 + 1e-3), y0..y1.max(y0 + 1e-9))?;
+        chart
+            .configure_mesh()
+            .x_desc("point (order of the measured file)")
+            .y_desc(y_desc)
+            .label_style((FONT, 15))
+            .axis_desc_style((FONT, 17))
+            .draw()?;
+        draw_band(&mut chart, band, "5-95 % band of the predictions")?;
+        let c = colour(0);
+        chart
+            .draw_series(LineSeries::new(median.to_vec(), c.stroke_width(2)))?
+            .label("median")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        if !measured.is_empty() {
+            let c = colour(1);
+            chart
+                .draw_series(measured.iter().map(|&p| Circle::new(p, 3, c.filled())))?
+                .label("measured")
+                .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font((FONT, 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// The series of an A(t) plot: simulated (t, A/A0), measured points, band (t, low, high).
+type AreaSeries<'s> = (&'s [(f64, f64)], &'s [(f64, f64)], &'s [(f64, f64, f64)]);
+
+/// The body of [`plot_area`] on a drawing area: the series, the band's label and the
+/// title, `(t1, a1)` the axes' upper ends.
 fn draw_area(
     root: &Area,
-    simulated: &[(f64, f64)],
-    measured: &[(f64, f64)],
-    band: &[(f64, f64, f64)],
-    title: &str,
+    (simulated, measured, band): AreaSeries<'_>,
+    (band_label, title): (&str, &str),
     (t1, a1): (f64, f64),
 ) -> DrawResult {
     {
@@ -124,7 +201,7 @@ fn draw_area(
             .label_style((FONT, 15))
             .axis_desc_style((FONT, 17))
             .draw()?;
-        draw_band(&mut chart, band, "spread over packing seeds")?;
+        draw_band(&mut chart, band, band_label)?;
         let sim: Vec<(f64, f64)> = simulated
             .iter()
             .copied()
@@ -228,7 +305,8 @@ pub fn plot_fit(
         * 1.15;
     render(path, (800, 720), |root| {
         let (top, bottom) = root.split_vertically(500);
-        draw_area(&top, simulated, measured, band, title, (t1, a1))?;
+        let series = (simulated, measured, band);
+        draw_area(&top, series, ("spread over packing seeds", title), (t1, a1))?;
         let mut chart = ChartBuilder::on(&bottom)
             .margin(15)
             .x_label_area_size(45)

@@ -390,13 +390,21 @@ impl CalibrationConfig {
     /// Checks every setting, then loads and checks every measured curve.
     pub fn prepare(self) -> Result<Prepared> {
         self.validate()?;
-        let mut curves = Vec::new();
-        let mut area_scatter = Vec::new();
-        for t in &self.targets {
-            let (curve, scatter) = mean_curve(&t.data.0)?;
-            curves.push(curve);
-            area_scatter.push(scatter);
-        }
+        let curves = self
+            .targets
+            .iter()
+            .map(|t| mean_curve(&t.data.0))
+            .collect::<Result<Vec<_>>>()?;
+        self.prepare_with(curves)
+    }
+
+    /// [`Self::prepare`] with each target's A(t) curve (and its repeats' scatter) given,
+    /// e.g. the sample times of a prediction without a measured curve; the settings are
+    /// checked, the other observables loaded.
+    pub fn prepare_with(self, curves: Vec<(AreaCurve, Option<LabScatter>)>) -> Result<Prepared> {
+        self.validate()?;
+        let (mut curves, area_scatter): (Vec<AreaCurve>, Vec<Option<LabScatter>>) =
+            curves.into_iter().unzip();
         if let Some(end) = self.search.window_end {
             for c in &mut curves {
                 let keep = c.times.partition_point(|&t| t <= end + 1e-12);

@@ -50,15 +50,17 @@ use strategy::{Evaluator, GridThenNelderMead, Strategy, StrategyKind, Trial};
 pub use report::*;
 
 /// Progress display: one bar for evaluations, one line per run in flight.
-struct Progress {
+pub(crate) struct Progress {
     multi: MultiProgress,
-    bar: ProgressBar,
+    /// The evaluations' bar.
+    pub(crate) bar: ProgressBar,
     lines: Mutex<Vec<Option<ProgressBar>>>,
     quiet: bool,
 }
 
 impl Progress {
-    fn new(total: u64, quiet: bool) -> Self {
+    /// A display of `total` evaluations (hidden when `quiet`).
+    pub(crate) fn new(total: u64, quiet: bool) -> Self {
         let multi = MultiProgress::new();
         let bar = if quiet {
             ProgressBar::hidden()
@@ -74,10 +76,14 @@ impl Progress {
     }
 }
 
-struct BatchObserver<'a> {
-    progress: &'a Progress,
-    store: &'a Store,
-    labels: Vec<String>,
+/// Stores each result as it finishes and shows the runs in flight.
+pub(crate) struct BatchObserver<'a> {
+    /// The display.
+    pub(crate) progress: &'a Progress,
+    /// Where results go.
+    pub(crate) store: &'a Store,
+    /// A label per job of the batch.
+    pub(crate) labels: Vec<String>,
 }
 
 impl RunObserver for BatchObserver<'_> {
@@ -126,7 +132,7 @@ impl RunObserver for BatchObserver<'_> {
 }
 
 /// The packing of each (seed, target) with its fingerprint: `[seed index][target index]`.
-type Packings = Vec<Vec<(Arc<Packing>, String)>>;
+pub(crate) type Packings = Vec<Vec<(Arc<Packing>, String)>>;
 
 /// The noise model of each target's observables, with the target's index and the
 /// observable's slot in [area, profiles, tracers, front].
@@ -281,7 +287,7 @@ pub fn calibrate_with(
 }
 
 /// The packing of each (seed, target): read from `packing_dir` or `<out>/packings`, else filled.
-fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Packings> {
+pub(crate) fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) -> Result<Packings> {
     let cfg = &p.config;
     if let Some(dir) = cfg.packing_dir.as_ref().filter(|d| !d.is_dir()) {
         return Err(Error::config(
@@ -654,20 +660,7 @@ impl Calibration<'_> {
 
     /// The job of friction `f` on packing seed index `k` for target `t`.
     fn job(&self, f: [f64; 3], k: usize, t: usize, stop_above: f64) -> Job {
-        let cfg = &self.prepared.config;
-        let curve = &self.prepared.curves[t];
-        let (packing, key) = &self.packings[k][t];
-        let observations = self.prepared.observations[t].clone();
-        Job {
-            scene: scene_for(cfg, cfg.targets[t].angle, f),
-            packing: packing.clone(),
-            packing_key: key.clone(),
-            times: curve.times.clone(),
-            measured: curve.ratios.clone(),
-            stop_above,
-            weights: objective::weights(curve.times.len(), self.prepared.sigmas[t], &observations),
-            observations,
-        }
+        job_of(&self.prepared, &self.packings, f, (k, t), stop_above)
     }
 
     /// Mean squares of target `t`'s observables in run `r` ([area, profiles, tracers,
@@ -897,9 +890,34 @@ impl Calibration<'_> {
     }
 }
 
+/// The job of friction `f` on packing seed index `k` for target `t` (`(k, t)`) of a
+/// prepared configuration, stopped once its running sum exceeds `stop_above`.
+pub(crate) fn job_of(
+    p: &Prepared,
+    packings: &Packings,
+    f: [f64; 3],
+    (k, t): (usize, usize),
+    stop_above: f64,
+) -> Job {
+    let cfg = &p.config;
+    let curve = &p.curves[t];
+    let (packing, key) = &packings[k][t];
+    let observations = p.observations[t].clone();
+    Job {
+        scene: scene_for(cfg, cfg.targets[t].angle, f),
+        packing: packing.clone(),
+        packing_key: key.clone(),
+        times: curve.times.clone(),
+        measured: curve.ratios.clone(),
+        stop_above,
+        weights: objective::weights(curve.times.len(), p.sigmas[t], &observations),
+        observations,
+    }
+}
+
 /// The simulated values of `kind` in run `r` (A/A0 for [`Observable::Area`]); `None` when
 /// some value is missing.
-fn values_of(r: &RunResult, kind: Observable) -> Option<Vec<f64>> {
+pub(crate) fn values_of(r: &RunResult, kind: Observable) -> Option<Vec<f64>> {
     match kind {
         Observable::Area => Some(r.simulated.clone()),
         _ => r.observed.of(kind).iter().copied().collect(),
