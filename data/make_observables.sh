@@ -11,16 +11,20 @@
 #                                  packing's side view (20, 50, 80 % of its length and height),
 #                                  their positions every 0.05 s to 0.4 s
 #   PREFIX_front.csv     t,x_front every 0.02 s to 0.4 s
-#   PREFIX_area.csv      t,area_ratio every 0.01 s to 0.4 s, from the same run
+#   PREFIX_area.csv      t,area_ratio every 0.01 s to 0.4 s (or every 0.02 s to AREA_END s, when
+#                                  AREA_END is set), from the same run
 set -euo pipefail
 B=${FLUMECAL:-target/release/flumecal}
 TRUTH=${TRUTH:-0.25,0.2,0.1}
 PROFILE_TIMES=${PROFILE_TIMES:-0.1,0.2,0.3}
+AREA_END=${AREA_END:-}
+UNTIL=0.45
+[ -n "$AREA_END" ] && UNTIL=$(awk -v a="$AREA_END" 'BEGIN { print (a > 0.45 ? a : 0.45) }')
 angle=$1 packing=$2 stations=$3 prefix=$4
 shift 4
 run=$(mktemp -d)
 trap 'rm -rf "$run"' EXIT
-$B simulate "$@" --angle "$angle" --packing "$packing" --friction "$TRUTH" --until 0.45 --ptv-times "$PROFILE_TIMES" \
+$B simulate "$@" --angle "$angle" --packing "$packing" --friction "$TRUTH" --until "$UNTIL" --ptv-times "$PROFILE_TIMES" \
   --no-early-stop --quiet --force --out "$run/run" > /dev/null
 # profiles: (t, x, y, u) of every box of the simulated profiles
 $B profiles --run "$run/run" --x "$stations" --t "$PROFILE_TIMES" --out "$run/profiles" > /dev/null
@@ -38,6 +42,11 @@ awk -F, 'NR==1{print "id,t,x,y"; next} { k = $3 / 0.05; if (k - int(k + 0.5) < 1
 # front: area.csv's x_front every 4th sample (20 ms) to 0.4 s
 awk -F, 'NR==1{print "t,x_front"; next} (NR-2)%4==0 && $1 <= 0.4 + 1e-9 {printf "%s,%.5f\n", $1, $5}' \
   "$run/run/area.csv" > "${prefix}_front.csv"
-awk -F, 'NR==1{print "t,area_ratio"; next} (NR-2)%2==0 && $1 <= 0.4 + 1e-9 {print $1","$2}' \
-  "$run/run/area.csv" > "${prefix}_area.csv"
+if [ -n "$AREA_END" ]; then
+  awk -F, -v end="$AREA_END" 'NR==1{print "t,area_ratio"; next} (NR-2)%4==0 && $1 <= end + 1e-9 {printf "%.4f,%s\n", $1, $2}' \
+    "$run/run/area.csv" > "${prefix}_area.csv"
+else
+  awk -F, 'NR==1{print "t,area_ratio"; next} (NR-2)%2==0 && $1 <= 0.4 + 1e-9 {print $1","$2}' \
+    "$run/run/area.csv" > "${prefix}_area.csv"
+fi
 echo "wrote ${prefix}_area.csv ${prefix}_profiles.csv ${prefix}_tracers.csv ${prefix}_front.csv"

@@ -599,7 +599,7 @@ pub fn calibrate(
         cfg.search.max_evaluations = n;
     }
     if let Some(n) = posterior_evaluations {
-        cfg.posterior.evaluations = n;
+        cfg.posterior.evaluations = Some(n);
     }
     // the command line's values are checked as the config's are
     cfg.validate()?;

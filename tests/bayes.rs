@@ -2,7 +2,7 @@
 //! curve comes from a packing the calibration never sees, at known friction.
 #![allow(clippy::needless_range_loop)]
 
-use flumecal::calibrate::config::{Bounds, CalibrationConfig, Search, Target};
+use flumecal::calibrate::config::{Bounds, CalibrationConfig, PosteriorSettings, Search, Target};
 use flumecal::calibrate::runner::LocalPool;
 use flumecal::calibrate::strategy::StrategyKind;
 use flumecal::calibrate::{calibrate, Stage};
@@ -66,6 +66,11 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
         },
         packing_seeds: vec![1, 2],
         packing_dir: Some(dir.join("packings")),
+        // the search alone first (the default would hold a third back for the refinement)
+        posterior: PosteriorSettings {
+            evaluations: Some(0),
+            ..Default::default()
+        },
         ..Default::default()
     };
     let out = dir.join("calibration");
@@ -140,7 +145,7 @@ fn twin_posterior_intervals_cover_the_truth_within_30_runs_and_a_rerun_reproduce
     // unsure, and the intervals still cover the truth
     let mut refined = config.clone();
     refined.search.max_evaluations = 42;
-    refined.posterior.evaluations = 12;
+    refined.posterior.evaluations = Some(12);
     let runner = LocalPool::new(0).unwrap();
     let f = flumecal::calibrate::calibrate_with(
         refined,

@@ -258,8 +258,10 @@ pub struct PosteriorSettings {
     pub samples: usize,
     /// Evaluations of `search.max_evaluations` held back from the search and spent after it
     /// where the posterior is least certain, with whatever the search left unspent (see
-    /// `calibrate::refine`; 0: none).
-    pub evaluations: usize,
+    /// `calibrate::refine`; 0: none). Unset: a third of the budget for `strategy = "bayes"`
+    /// (without it the intervals stay wide where no run has been made), none for grid-nm.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub evaluations: Option<usize>,
 }
 
 impl Default for PosteriorSettings {
@@ -268,7 +270,7 @@ impl Default for PosteriorSettings {
             level: 0.9,
             area_sigma: None,
             samples: 16384,
-            evaluations: 0,
+            evaluations: None,
         }
     }
 }
@@ -456,6 +458,21 @@ impl CalibrationConfig {
             sigmas,
             scatter,
         })
+    }
+
+    /// Evaluations held back for the posterior refinement: `posterior.evaluations`, else
+    /// for the Bayesian strategy a third of `max_evaluations` (no more than leaves the
+    /// search 5 runs besides the repeats), else none.
+    pub fn refinement_evaluations(&self) -> usize {
+        let s = &self.search;
+        match (self.posterior.evaluations, s.strategy) {
+            (Some(n), _) => n,
+            (None, StrategyKind::Bayes) => {
+                let repeats = (self.packing_seeds.len() / s.ensemble.max(1)).saturating_sub(1);
+                (s.max_evaluations / 3).min(s.max_evaluations.saturating_sub(repeats + 5))
+            }
+            (None, StrategyKind::GridNm) => 0,
+        }
     }
 
     /// The measurement sigma of A/A0 (`observables.area_sigma`, or 0.4.0's
@@ -733,14 +750,16 @@ impl CalibrationConfig {
         }
         let repeats = (self.packing_seeds.len() / s.ensemble).saturating_sub(1);
         // the refinement's surrogate needs d + 2 finished runs, 5 for three coefficients
-        if p.evaluations > 0 && p.evaluations.saturating_add(repeats + 5) > s.max_evaluations {
-            return Err(Error::config(
-                "posterior.evaluations",
-                format!(
-                    "{} of search.max_evaluations = {} leaves the search fewer than 5 runs besides the {repeats} repeats: lower it or raise max_evaluations",
-                    p.evaluations, s.max_evaluations
-                ),
-            ));
+        if let Some(n) = p.evaluations.filter(|&n| n > 0) {
+            if n.saturating_add(repeats + 5) > s.max_evaluations {
+                return Err(Error::config(
+                    "posterior.evaluations",
+                    format!(
+                        "{n} of search.max_evaluations = {} leaves the search fewer than 5 runs besides the {repeats} repeats: lower it or raise max_evaluations",
+                        s.max_evaluations
+                    ),
+                ));
+            }
         }
         if self.packing_seeds.is_empty() {
             return Err(Error::config("packing_seeds", "needs at least one seed"));
@@ -754,5 +773,44 @@ impl CalibrationConfig {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bayesian_strategy_refines_a_third_of_its_budget_unless_told() {
+        let mut c = CalibrationConfig::default();
+        c.search.strategy = StrategyKind::Bayes;
+        c.search.max_evaluations = 40;
+        assert_eq!(c.refinement_evaluations(), 13);
+        // a small budget leaves the search 5 runs besides the 2 repeats
+        c.search.max_evaluations = 9;
+        assert_eq!(c.refinement_evaluations(), 2);
+        c.posterior.evaluations = Some(0);
+        assert_eq!(c.refinement_evaluations(), 0);
+        c.posterior.evaluations = None;
+        c.search.strategy = StrategyKind::GridNm;
+        assert_eq!(c.refinement_evaluations(), 0);
+    }
+
+    #[test]
+    fn a_target_takes_one_file_or_a_list_of_repeats() {
+        let one: Target = toml::from_str("angle = 19.0\ndata = \"a.csv\"").unwrap();
+        assert_eq!(one.data.0, vec![PathBuf::from("a.csv")]);
+        let three: Target =
+            toml::from_str("angle = 19.0\ndata = [\"a.csv\", \"b.csv\", \"c.csv\"]\nprofiles = [\"p1.csv\", \"p2.csv\"]")
+                .unwrap();
+        assert_eq!(three.data.0.len(), 3);
+        assert_eq!(three.profiles.as_ref().unwrap().0.len(), 2);
+        // one file serialises as a string (reports keep their form), several as a list
+        let json = serde_json::to_value(&one).unwrap();
+        assert_eq!(json["data"], "a.csv");
+        assert_eq!(serde_json::to_value(&three).unwrap()["data"][2], "c.csv");
+        let e = toml::from_str::<Target>("angle = 19.0\ndata = []").unwrap_err();
+        assert!(e.to_string().contains("empty list"), "{e}");
+        assert_eq!(Files::from_list("a.csv, b.csv").0.len(), 2);
     }
 }

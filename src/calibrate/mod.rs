@@ -201,8 +201,14 @@ fn check_out_folder(config: &CalibrationConfig, out: &Path, force: bool) -> Resu
             ))
         }
     };
-    let mut old = serde_json::to_value(&old.config).expect("plain data serialises");
-    let mut new = serde_json::to_value(config).expect("plain data serialises");
+    // the refinement as resolved: an unset one means its default share
+    let resolved = |c: &CalibrationConfig| {
+        let mut c = c.clone();
+        c.posterior.evaluations = Some(c.refinement_evaluations());
+        serde_json::to_value(c).expect("plain data serialises")
+    };
+    let mut old = resolved(&old.config);
+    let mut new = resolved(config);
     for v in [&mut old, &mut new] {
         if let Some(o) = v.as_object_mut() {
             o.remove("runner");
@@ -252,7 +258,7 @@ pub fn calibrate_with(
         StrategyKind::Bayes => s.max_evaluations,
     };
     // the refinement spends what the search leaves
-    let held_back = prepared.config.posterior.evaluations;
+    let held_back = prepared.config.refinement_evaluations();
     let planned = if held_back > 0 {
         s.max_evaluations
     } else {
@@ -875,7 +881,7 @@ impl Calibration<'_> {
         if surrogate_bound(&p) {
             note += &format!(
                 "; {} (see relative_widths_on_mean)",
-                unexplored_hint(cfg.posterior.evaluations > 0)
+                unexplored_hint(cfg.refinement_evaluations() > 0)
             );
         }
         if p.effective_samples < 100.0 {

@@ -84,7 +84,7 @@ impl Calibration<'_> {
     /// is least certain (see the module's documentation).
     pub(super) fn refine_posterior(&mut self) -> Result<Option<Refinement>> {
         let cfg = &self.prepared.config;
-        if cfg.posterior.evaluations == 0 {
+        if cfg.refinement_evaluations() == 0 {
             return Ok(None);
         }
         let bounds = cfg.bounds.as_array();
