@@ -516,6 +516,10 @@ pub struct CalibrateOverrides {
     /// stored runs are reused where they match; its report is replaced).
     #[arg(long)]
     pub force: bool,
+    /// Hold this target's angle out of the calibration and predict it from the posterior
+    /// (`validation.hold_out`): the report records how its measurements fall in the band.
+    #[arg(long, allow_negative_numbers = true)]
+    pub hold_out: Option<f64>,
 }
 
 /// `flumecal calibrate`: assembles and validates the configuration, then calibrates.
@@ -540,6 +544,7 @@ pub fn calibrate(
         slurm_partition,
         slurm_args,
         force,
+        hold_out,
     } = overrides;
     use crate::calibrate::config::{CalibrationConfig, Files, Target};
     let mut cfg = match config {
@@ -600,6 +605,9 @@ pub fn calibrate(
     }
     if let Some(n) = posterior_evaluations {
         cfg.posterior.evaluations = Some(n);
+    }
+    if hold_out.is_some() {
+        cfg.validation.hold_out = hold_out;
     }
     // the command line's values are checked as the config's are
     cfg.validate()?;

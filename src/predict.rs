@@ -303,6 +303,7 @@ fn prediction_config(report: &Report, req: &PredictRequest) -> Result<Calibratio
     cfg.packing_seeds = seeds;
     cfg.search.ensemble = 1;
     cfg.search.window_end = None;
+    cfg.validation = Default::default();
     cfg.posterior.evaluations = Some(0);
     cfg.search.max_evaluations = cfg.search.max_evaluations.max(req.packings);
     if cfg.packing_dir.as_ref().is_some_and(|d| !d.is_dir()) {

@@ -320,6 +320,39 @@ pub struct CalibrationConfig {
     pub observables: ObservableSettings,
     /// Where the runs execute (this machine, or a Slurm cluster).
     pub runner: super::slurm::SlurmSettings,
+    /// Validation on a held-out angle.
+    #[serde(skip_serializing_if = "Validation::is_off")]
+    pub validation: Validation,
+}
+
+/// Validation on a held-out angle: the calibration leaves that target out, then predicts it
+/// from its posterior (`flumecal predict`) and records how its measurements fall.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Validation {
+    /// The angle (degrees) of the target to hold out; it must be one of `targets`.
+    pub hold_out: Option<f64>,
+    /// Posterior draws of the prediction.
+    pub samples: usize,
+    /// Packings per draw.
+    pub packings: usize,
+}
+
+impl Default for Validation {
+    fn default() -> Self {
+        Validation {
+            hold_out: None,
+            samples: 16,
+            packings: 2,
+        }
+    }
+}
+
+impl Validation {
+    /// True when nothing is held out and the settings are the defaults.
+    pub fn is_off(&self) -> bool {
+        *self == Validation::default()
+    }
 }
 
 impl Default for CalibrationConfig {
@@ -334,6 +367,7 @@ impl Default for CalibrationConfig {
             posterior: PosteriorSettings::default(),
             observables: ObservableSettings::default(),
             runner: super::slurm::SlurmSettings::default(),
+            validation: Validation::default(),
         }
     }
 }
@@ -458,6 +492,33 @@ impl CalibrationConfig {
             sigmas,
             scatter,
         })
+    }
+
+    /// The configuration that calibrates: the targets less the held-out one, which is
+    /// returned beside it (see [`Validation`]).
+    pub fn split_hold_out(&self) -> Result<(CalibrationConfig, Option<Target>)> {
+        let Some(angle) = self.validation.hold_out else {
+            return Ok((self.clone(), None));
+        };
+        let Some(k) = self.targets.iter().position(|t| t.angle == angle) else {
+            let list: Vec<String> = self.targets.iter().map(|t| t.angle.to_string()).collect();
+            return Err(Error::config(
+                "validation.hold_out",
+                format!(
+                    "{angle} is not one of the targets' angles ({}): hold out a measured angle",
+                    list.join(", ")
+                ),
+            ));
+        };
+        if self.targets.len() < 2 {
+            return Err(Error::config(
+                "validation.hold_out",
+                "holds out the only target: give the angles to calibrate on as well",
+            ));
+        }
+        let mut c = self.clone();
+        let held = c.targets.remove(k);
+        Ok((c, Some(held)))
     }
 
     /// Evaluations held back for the posterior refinement: `posterior.evaluations`, else
@@ -685,6 +746,13 @@ impl CalibrationConfig {
                     format!("{v} {unit} must be a standard deviation > 0"),
                 ));
             }
+        }
+        let v = &self.validation;
+        if v.samples == 0 || v.samples > 1024 {
+            return Err(Error::config("validation.samples", "must be 1 to 1024"));
+        }
+        if v.packings == 0 || v.packings > 64 {
+            return Err(Error::config("validation.packings", "must be 1 to 64"));
         }
         if !(256..=1 << 20).contains(&p.samples) {
             return Err(Error::config("posterior.samples", "must be 256 to 1048576"));

@@ -241,6 +241,7 @@ pub fn calibrate_with(
     listener: &dyn Listener,
     force: bool,
 ) -> Result<Report> {
+    let (config, held_out) = config.split_hold_out()?;
     let prepared = config.prepare()?;
     let _lock = io::DirLock::acquire(out)?;
     check_out_folder(&prepared.config, out, force)?;
@@ -288,8 +289,37 @@ pub fn calibrate_with(
         noise = c.repeat_best()?;
     }
     c.progress.bar.finish_and_clear();
-    let report = c.report(noise, search_log, refinement, wall.elapsed().as_secs_f64())?;
+    let mut report = c.report(noise, search_log, refinement, wall.elapsed().as_secs_f64())?;
+    if let Some(target) = held_out {
+        report.validation = Some(validate_held_out(&report, target, out, runner, quiet)?);
+        io::write_json(&out.join("report.json"), &report)?;
+    }
     Ok(report)
+}
+
+/// Predicts the held-out `target` from the report just written into `out` (into
+/// `<out>/holdout_a<angle>`), with every measurement of the target.
+fn validate_held_out(
+    report: &Report,
+    target: config::Target,
+    out: &Path,
+    runner: &dyn Runner,
+    quiet: bool,
+) -> Result<crate::predict::Prediction> {
+    let v = &report.config.validation;
+    let request = crate::predict::PredictRequest {
+        report: out.join("report.json"),
+        angle: target.angle,
+        out: out.join(format!("holdout_a{}", target.angle)),
+        samples: if report.posterior.is_some() { v.samples } else { 1 },
+        packings: v.packings,
+        data: Some(target.data),
+        profiles: target.profiles,
+        tracers: target.tracers,
+        front: target.front,
+        until: None,
+    };
+    crate::predict::predict(&request, runner, quiet)
 }
 
 /// The packing of each (seed, target): read from `packing_dir` or `<out>/packings`, else filled.

@@ -224,6 +224,9 @@ pub struct Report {
     /// What the Bayesian search did, batch by batch (absent for grid-nm).
     #[serde(default)]
     pub search_log: Option<SearchLog>,
+    /// The prediction of the held-out angle (absent without `validation.hold_out`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<crate::predict::Prediction>,
     /// What the posterior refinement did (absent when `posterior.evaluations` is 0).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refinement: Option<super::refine::Refinement>,
@@ -397,6 +400,7 @@ impl Calibration<'_> {
             search_log,
             refinement,
             headline: None,
+            validation: None,
         };
         let report = Report {
             headline: Some(Headline::of(&report.best, report.posterior.as_ref())),
@@ -746,6 +750,9 @@ pub fn summary_text(r: &Report) -> String {
         r.steps_saved_by_early_stopping,
         r.wall_seconds
     );
+    if let Some(v) = &r.validation {
+        s += &format!("validation on the held-out angle (held out of the calibration): {}", crate::predict::summary_text(v));
+    }
     s
 }
 
