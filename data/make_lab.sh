@@ -28,8 +28,15 @@ noise() { # FILE SEED SIGMA COLS LOW
         x = $c[k] + sd * z; if (low != "" && x < low) x = low; $c[k] = sprintf("%.5f", x) }
       print }' "$1" > "$1.tmp" && mv "$1.tmp" "$1"
 }
+# an experiment whose every file exists is kept (the script resumes where it stopped)
+done_already() { # ANGLE REPEAT
+  [ -f data/lab/area_$1_r$2.csv ] || return 1
+  [ "$1" = 24 ] || [ -f data/lab/profiles_$1_r$2.csv ] || return 1
+  [ "$1" != 19 ] || [ -f data/lab/front_$1_r$2.csv ]
+}
 experiment() { # ANGLE REPEAT
   local a=$1 r=$2 seed=$((100 + $2)) p=data/lab/tmp_a$1_r$2
+  done_already "$a" "$r" && return 0
   PROFILE_TIMES=0.1,0.2,0.3 AREA_END=1.0 data/make_observables.sh "$a" data/packings/a${a}_s$seed.csv \
     0.08,0.16,0.24 "$p" > /dev/null
   mv "${p}_area.csv" data/lab/area_${a}_r$r.csv
