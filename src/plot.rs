@@ -116,7 +116,12 @@ pub fn plot_area_band(
     let (_, t1) = span(median.iter().map(|p| p.0), (0.0, 1.0));
     let (_, a1) = span(band.iter().map(|b| b.2).chain([1.0]), (0.0, 1.0));
     render(path, (800, 500), |root| {
-        draw_area(root, (median, measured, band), (band_label, title), (t1, a1))
+        draw_area(
+            root,
+            (median, measured, band),
+            (band_label, title),
+            (t1, a1),
+        )
     })
 }
 

@@ -201,7 +201,12 @@ pub fn point_band(values: &[f64], sigma: f64) -> PointBand {
 }
 
 /// The comparison of `measured` values with their bands (see [`Comparison`]).
-pub fn compare(bands: &[PointBand], measured: &[f64], sigma: f64, files: Vec<PathBuf>) -> Comparison {
+pub fn compare(
+    bands: &[PointBand],
+    measured: &[f64],
+    sigma: f64,
+    files: Vec<PathBuf>,
+) -> Comparison {
     let n = measured.len().max(1) as f64;
     let inside = bands
         .iter()
@@ -377,7 +382,9 @@ pub fn predict(req: &PredictRequest, runner: &dyn Runner, quiet: bool) -> Result
             time: 0.0,
             sphere: None,
             what: "every prediction run failed".into(),
-            advice: "check the scene at this angle with `flumecal simulate` at the report's friction".into(),
+            advice:
+                "check the scene at this angle with `flumecal simulate` at the report's friction"
+                    .into(),
         });
     }
     let observables = write_bands(&prepared, req, &runs)?;
@@ -489,11 +496,27 @@ fn write_bands(
         let bands: Vec<PointBand> = (0..measured.len())
             .map(|i| point_band(&values.iter().map(|v| v[i]).collect::<Vec<_>>(), sigma))
             .collect();
-        let half: Vec<f64> = bands.iter().map(|b| 0.5 * (b.model[1] - b.model[0])).collect();
+        let half: Vec<f64> = bands
+            .iter()
+            .map(|b| 0.5 * (b.model[1] - b.model[0]))
+            .collect();
         let measured = files.map(|_| measured);
         let file = format!("{}.csv", kind.name());
-        write_band_csv(&req.out.join(&file), kind, prepared, &bands, measured.as_deref())?;
-        plot_band(&req.out, kind, prepared, &bands, measured.as_deref(), req.angle)?;
+        write_band_csv(
+            &req.out.join(&file),
+            kind,
+            prepared,
+            &bands,
+            measured.as_deref(),
+        )?;
+        plot_band(
+            &req.out,
+            kind,
+            prepared,
+            &bands,
+            measured.as_deref(),
+            req.angle,
+        )?;
         out.push(ObservableBand {
             observable: kind,
             points: bands.len(),
@@ -501,7 +524,12 @@ fn write_bands(
             mean_half_width: half.iter().sum::<f64>() / half.len() as f64,
             max_half_width: half.iter().copied().fold(0.0, f64::max),
             measured: measured.map(|m| {
-                compare(&bands, &m, sigma, files.map(|f| f.0.clone()).unwrap_or_default())
+                compare(
+                    &bands,
+                    &m,
+                    sigma,
+                    files.map(|f| f.0.clone()).unwrap_or_default(),
+                )
             }),
         });
     }
@@ -514,7 +542,11 @@ fn point_columns(kind: Observable, prepared: &Prepared) -> (&'static str, Vec<St
     match kind {
         Observable::Area => (
             "t",
-            prepared.curves[0].times.iter().map(|t| format!("{t}")).collect(),
+            prepared.curves[0]
+                .times
+                .iter()
+                .map(|t| format!("{t}"))
+                .collect(),
         ),
         Observable::Profiles => (
             "t,x,y",
@@ -534,10 +566,7 @@ fn point_columns(kind: Observable, prepared: &Prepared) -> (&'static str, Vec<St
                 })
                 .collect(),
         ),
-        Observable::Front => (
-            "t",
-            obs.front.iter().map(|f| format!("{}", f.t)).collect(),
-        ),
+        Observable::Front => ("t", obs.front.iter().map(|f| format!("{}", f.t)).collect()),
     }
 }
 
@@ -668,7 +697,11 @@ mod tests {
         assert!((model_share - 0.75).abs() < 0.07, "{model_share}");
         // the half-width of the band of a measurement: 1.645 sqrt(tau^2 + sigma^2)
         let want = 1.6448536269514722 * (tau * tau + sigma * sigma).sqrt();
-        assert!((c.mean_half_width / want - 1.0).abs() < 0.05, "{}", c.mean_half_width);
+        assert!(
+            (c.mean_half_width / want - 1.0).abs() < 0.05,
+            "{}",
+            c.mean_half_width
+        );
     }
 }
 

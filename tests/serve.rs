@@ -287,7 +287,10 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
     assert_eq!(code, 200);
     let report = json(&report);
     assert_eq!(report["evaluations"].as_array().unwrap().len(), 5);
-    assert_eq!(done["best"]["friction"], report["best_evaluation"]["friction"]);
+    assert_eq!(
+        done["best"]["friction"],
+        report["best_evaluation"]["friction"]
+    );
     let mut names = vec!["best", "objective"];
     if !report["posterior"].is_null() {
         names.push("posterior");

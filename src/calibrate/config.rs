@@ -118,7 +118,11 @@ impl Target {
         let mut out: Vec<(Observable, &PathBuf)> =
             self.data.iter().map(|f| (Observable::Area, f)).collect();
         for (kind, files) in Observable::EXTRA.into_iter().zip(self.extra_files()) {
-            out.extend(files.into_iter().flat_map(|f| f.iter().map(move |p| (kind, p))));
+            out.extend(
+                files
+                    .into_iter()
+                    .flat_map(|f| f.iter().map(move |p| (kind, p))),
+            );
         }
         out
     }

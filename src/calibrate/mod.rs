@@ -311,7 +311,11 @@ fn validate_held_out(
         report: out.join("report.json"),
         angle: target.angle,
         out: out.join(format!("holdout_a{}", target.angle)),
-        samples: if report.posterior.is_some() { v.samples } else { 1 },
+        samples: if report.posterior.is_some() {
+            v.samples
+        } else {
+            1
+        },
         packings: v.packings,
         data: Some(target.data),
         profiles: target.profiles,

@@ -666,7 +666,11 @@ mod tests {
             let m = d.iter().sum::<f64>() / d.len() as f64;
             let v = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (d.len() - 1) as f64;
             assert!((m - mean[k]).abs() < 0.25 * sd[k], "draws' mean {k}: {m}");
-            assert!((v.sqrt() / sd[k] - 1.0).abs() < 0.15, "draws' sd {k}: {}", v.sqrt());
+            assert!(
+                (v.sqrt() / sd[k] - 1.0).abs() < 0.15,
+                "draws' sd {k}: {}",
+                v.sqrt()
+            );
         }
         // the second stage zoomed in: most samples carry weight
         assert!(p.effective_samples > 500.0, "{}", p.effective_samples);

@@ -751,7 +751,10 @@ pub fn summary_text(r: &Report) -> String {
         r.wall_seconds
     );
     if let Some(v) = &r.validation {
-        s += &format!("validation on the held-out angle (held out of the calibration): {}", crate::predict::summary_text(v));
+        s += &format!(
+            "validation on the held-out angle (held out of the calibration): {}",
+            crate::predict::summary_text(v)
+        );
     }
     s
 }

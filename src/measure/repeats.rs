@@ -249,7 +249,10 @@ pub fn mean_front(files: &[PathBuf]) -> Result<(Vec<FrontPoint>, Option<LabScatt
 }
 
 fn join(v: &[f64]) -> String {
-    v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(", ")
+    v.iter()
+        .map(|x| x.to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 #[cfg(test)]
@@ -304,8 +307,13 @@ mod tests {
     fn repeats_at_other_points_name_both_files() {
         let a = repeat("a.csv", &[1.0, 2.0, 3.0]);
         let short = repeat("b.csv", &[1.0, 2.0]);
-        let e = mean_and_scatter(&[a.clone(), short], "t").unwrap_err().to_string();
-        assert!(e.contains("b.csv") && e.contains("a.csv") && e.contains("2 points"), "{e}");
+        let e = mean_and_scatter(&[a.clone(), short], "t")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("b.csv") && e.contains("a.csv") && e.contains("2 points"),
+            "{e}"
+        );
         let mut moved = repeat("c.csv", &[1.0, 2.0, 3.0]);
         moved.points[1].1 = vec![0.5];
         let e = mean_and_scatter(&[a, moved], "t").unwrap_err().to_string();
