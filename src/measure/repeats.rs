@@ -129,7 +129,7 @@ fn check_same_points(first: &RepeatPoints, other: &RepeatPoints, what: &str) -> 
 fn combine<T>(
     files: &[PathBuf],
     what: &str,
-    read: impl Fn(&Path) -> Result<Vec<T>>,
+    mut read: impl FnMut(&Path) -> Result<Vec<T>>,
     points: impl Fn(&[T]) -> Vec<(usize, Vec<f64>, Vec<f64>)>,
     set: impl Fn(&mut [T], &[Vec<f64>]),
 ) -> Result<(Vec<T>, Option<LabScatter>)> {
@@ -173,12 +173,37 @@ pub fn mean_curve(files: &[PathBuf]) -> Result<(AreaCurve, Option<LabScatter>)> 
     Ok((curves.swap_remove(0), scatter))
 }
 
-/// The mean PTV profiles of repeated experiments (same t, x, y in the same order).
+/// The mean PTV profiles of repeated experiments. Their stations (t, x) must be the same,
+/// in the same order; the depth bins y of a station may differ (a deeper flow in one repeat
+/// fills more bins), and only the bins that every repeat measured enter the mean, so that
+/// each mean value averages all repeats.
 pub fn mean_profiles(files: &[PathBuf]) -> Result<(Vec<MeasuredPoint>, Option<LabScatter>)> {
+    let mut repeats = Vec::with_capacity(files.len());
+    for f in files {
+        repeats.push(read_measured_profiles(f)?);
+    }
+    if files.len() > 1 {
+        check_same_stations(files, &repeats)?;
+        let common = |p: &MeasuredPoint| {
+            repeats[1..].iter().all(|r| {
+                r.iter()
+                    .any(|q| same(q.t, p.t) && same(q.x, p.x) && same(q.y, p.y))
+            })
+        };
+        let keep: Vec<MeasuredPoint> = repeats[0].iter().filter(|p| common(p)).cloned().collect();
+        for r in &mut repeats {
+            r.retain(|p| {
+                keep.iter()
+                    .any(|q| same(q.t, p.t) && same(q.x, p.x) && same(q.y, p.y))
+            });
+        }
+    }
+    let mut records = repeats.into_iter();
+    let mut next = || Ok(records.next().unwrap_or_default());
     combine(
         files,
         "t, x, y",
-        read_measured_profiles,
+        |_| next(),
         |p| {
             p.iter()
                 .map(|p| (p.line, vec![p.t, p.x, p.y], vec![p.u]))
@@ -191,6 +216,33 @@ pub fn mean_profiles(files: &[PathBuf]) -> Result<(Vec<MeasuredPoint>, Option<La
             }
         },
     )
+}
+
+/// The stations (t, x) of a profiles file, in the order they first appear.
+fn stations(points: &[MeasuredPoint]) -> Vec<(usize, Vec<f64>, Vec<f64>)> {
+    let mut out: Vec<(usize, Vec<f64>, Vec<f64>)> = Vec::new();
+    for p in points {
+        if !out
+            .iter()
+            .any(|(_, s, _)| same(s[0], p.t) && same(s[1], p.x))
+        {
+            out.push((p.line, vec![p.t, p.x], Vec::new()));
+        }
+    }
+    out
+}
+
+/// Checks that every repeat of a profiles measurement has the first one's stations.
+fn check_same_stations(files: &[PathBuf], repeats: &[Vec<MeasuredPoint>]) -> Result<()> {
+    let of = |k: usize| RepeatPoints {
+        file: files[k].clone(),
+        points: stations(&repeats[k]),
+    };
+    let first = of(0);
+    for k in 1..files.len() {
+        check_same_points(&first, &of(k), "stations (t, x)")?;
+    }
+    Ok(())
 }
 
 /// The mean tracer paths of repeated experiments (same ids and times; the start positions
@@ -318,5 +370,38 @@ mod tests {
         moved.points[1].1 = vec![0.5];
         let e = mean_and_scatter(&[a, moved], "t").unwrap_err().to_string();
         assert!(e.contains("c.csv:3") && e.contains("a.csv"), "{e}");
+    }
+
+    #[test]
+    fn profiles_keep_the_depth_bins_every_repeat_measured() {
+        let dir = std::env::temp_dir().join(format!("flumecal-repeats-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = dir.join("p1.csv");
+        let b = dir.join("p2.csv");
+        std::fs::write(&a, "t,x,y,u\n0.1,0.08,0.01,1.0\n0.1,0.08,0.02,2.0\n").unwrap();
+        // a deeper flow: one more bin, which the mean leaves out
+        std::fs::write(
+            &b,
+            "t,x,y,u\n0.1,0.08,0.01,1.2\n0.1,0.08,0.02,2.2\n0.1,0.08,0.03,9.0\n",
+        )
+        .unwrap();
+        let (mean, s) = mean_profiles(&[a.clone(), b.clone()]).unwrap();
+        let u: Vec<f64> = mean.iter().map(|p| p.u).collect();
+        assert_eq!(mean.len(), 2);
+        assert!(
+            (u[0] - 1.1).abs() < 1e-12 && (u[1] - 2.1).abs() < 1e-12,
+            "{u:?}"
+        );
+        // squares 4 x 0.1^2 over 2 points x (2 - 1)
+        assert!((s.unwrap().sigma - 0.02f64.sqrt()).abs() < 1e-12);
+        // another station is an error naming both files
+        std::fs::write(&b, "t,x,y,u\n0.1,0.16,0.01,1.2\n").unwrap();
+        let e = mean_profiles(&[a.clone(), b.clone()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&b.display().to_string()) && e.contains(&a.display().to_string()),
+            "{e}"
+        );
     }
 }
