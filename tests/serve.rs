@@ -363,6 +363,69 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
         "{code} {answer}"
     );
 
+    // a prediction with a band from its headline point on both packings, compared with the
+    // uploaded measurement at 19 degrees
+    let body = format!("{{\"calibration\": \"{id}\", \"angle\": 19.0, \"samples\": 1}}");
+    let (code, answer) = request(port, "POST", "/api/predictions", &[], body.as_bytes());
+    assert_eq!(code, 201, "{answer}");
+    let pid = json(&answer)["id"].as_str().unwrap().to_string();
+    let start = Instant::now();
+    let predicted = loop {
+        let v = json(&get(port, &format!("/api/predictions/{pid}")).1);
+        if v["state"] != "running" {
+            break v;
+        }
+        assert!(start.elapsed() < Duration::from_secs(120), "{v}");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(predicted["state"], "done", "{predicted}");
+    let p = &predicted["prediction"];
+    assert_eq!(
+        (p["runs"].as_u64(), p["failed"].as_u64()),
+        (Some(2), Some(0))
+    );
+    assert_eq!(p["draws"][0], report["headline"]["friction"], "{p}");
+    let area = &p["observables"][0];
+    assert_eq!(area["observable"], "area");
+    let inside = area["measured"]["inside"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&inside), "{area}");
+    let (code, csv) = get(port, &format!("/api/predictions/{pid}/area.csv"));
+    assert!(
+        code == 200 && csv.starts_with("t,median,lo,hi,lo_measured,hi_measured,measured,inside"),
+        "{code} {csv}"
+    );
+    assert_eq!(csv.lines().count(), 12, "11 measured times");
+    let (code, svg) = get(port, &format!("/api/predictions/{pid}/area.svg"));
+    assert!(code == 200 && svg.starts_with("<svg"));
+    let (code, _) = get(port, &format!("/api/predictions/{pid}/..%2Fstatus.json"));
+    assert_eq!(code, 404);
+    // refusals: an angle out of range, an unknown key, and draws without a posterior
+    for (body, code, says) in [
+        (
+            format!("{{\"calibration\": \"{id}\", \"angle\": 75.0}}"),
+            400,
+            "angle",
+        ),
+        (
+            format!("{{\"calibration\": \"{id}\", \"angel\": 19.0}}"),
+            400,
+            "angel",
+        ),
+        (
+            "{\"calibration\": \"999\", \"angle\": 19.0}".to_string(),
+            404,
+            "999",
+        ),
+    ] {
+        let (c, answer) = request(port, "POST", "/api/predictions", &[], body.as_bytes());
+        assert!(c == code && answer.contains(says), "{body}: {c} {answer}");
+    }
+    if report["posterior"].is_null() {
+        let body = format!("{{\"calibration\": \"{id}\", \"angle\": 19.0}}");
+        let (c, answer) = request(port, "POST", "/api/predictions", &[], body.as_bytes());
+        assert!(c == 409 && answer.contains("--samples 1"), "{c} {answer}");
+    }
+
     // the same inputs through the CLI give the same report
     let cli = cli_report(&inputs, "cli");
     assert_eq!(objectives(&cli), objectives(&report));
@@ -445,6 +508,28 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
     assert!(
         dom.contains("Posterior") && dom.contains("Evaluations"),
         "{dom}"
+    );
+    // the prediction's page shows the band beside the measurement and the share inside
+    let o = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--virtual-time-budget=10000",
+            "--timeout=20000",
+            "--dump-dom",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(format!("http://127.0.0.1:{port}/#/predictions/{pid}"))
+        .output()
+        .unwrap();
+    let dom = String::from_utf8_lossy(&o.stdout);
+    let share = format!("{:.0} %", 100.0 * inside);
+    assert!(
+        dom.contains("measured points inside the band")
+            && dom.contains(&share)
+            && dom.contains(&format!("/api/predictions/{pid}/area.svg")),
+        "the prediction page does not show its band and `{share}`:\n{dom}"
     );
     let shot = std::env::temp_dir().join("flumecal-dashboard.png");
     let _ = Command::new(chromium)

@@ -12,8 +12,11 @@
 //! `GET /api/calibrations/{id}/events` (server-sent events), `GET .../report`,
 //! `GET .../plots/{name}.svg`, `DELETE /api/calibrations/{id}` (cancel; finished evaluations
 //! are kept), `POST /api/simulations` (a forward run from a calibration's best friction;
-//! `GET /api/simulations/{id}` and its `area.csv`, `area.svg`, `summary.json`), and the
-//! dashboard at `/`.
+//! `GET /api/simulations/{id}` and its `area.csv`, `area.svg`, `summary.json`),
+//! `POST /api/predictions` (bands from a calibration's posterior, see [`predictions`];
+//! `GET /api/predictions/{id}` and its files), and the dashboard at `/`.
+
+pub mod predictions;
 
 use crate::calibrate::config::CalibrationConfig;
 use crate::calibrate::{Evaluation, Listener, Stage};
@@ -348,6 +351,9 @@ fn router(shared: Arc<Shared>) -> Router {
         .route("/api/simulations", axum::routing::post(simulate))
         .route("/api/simulations/{id}", get(simulation))
         .route("/api/simulations/{id}/{file}", get(simulation_file))
+        .route("/api/predictions", axum::routing::post(predictions::submit))
+        .route("/api/predictions/{id}", get(predictions::one))
+        .route("/api/predictions/{id}/{file}", get(predictions::file))
         .layer(middleware::from_fn_with_state(shared.clone(), authorise));
     Router::new()
         .route("/", get(|| async { Html(DASHBOARD) }))
@@ -732,21 +738,7 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
         );
     };
     let sims = shared.dir.join("simulations");
-    let _ = std::fs::create_dir_all(&sims);
-    let next = std::fs::read_dir(&sims)
-        .map(|d| {
-            d.flatten()
-                .filter_map(|e| {
-                    e.file_name()
-                        .to_str()
-                        .and_then(|n| n.strip_prefix('s'))
-                        .and_then(|n| n.parse::<u64>().ok())
-                })
-                .max()
-                .unwrap_or(0)
-        })
-        .unwrap_or(0)
-        + 1;
+    let next = next_id(&sims, 's');
     let id = format!("s{next:06}");
     let out = sims.join(&id);
     let mut record = SimulationStatus {
@@ -797,6 +789,24 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
         let _ = io::write_json(&out.join("status.json"), &record);
     });
     (StatusCode::CREATED, Json(serde_json::json!({"id": id}))).into_response()
+}
+
+/// The next free number of the folders `<prefix><number>` in `dir` (1 for none).
+fn next_id(dir: &Path, prefix: char) -> u64 {
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| {
+                    e.file_name()
+                        .to_str()
+                        .and_then(|n| n.strip_prefix(prefix))
+                        .and_then(|n| n.parse::<u64>().ok())
+                })
+                .max()
+                .unwrap_or(0)
+        })
+        .unwrap_or(0)
+        + 1
 }
 
 async fn simulation(State(shared): State<Arc<Shared>>, UrlPath(id): UrlPath<String>) -> Response {
