@@ -648,6 +648,43 @@ fn plot_band(
     }
 }
 
+/// A human summary of a prediction.
+pub fn summary_text(p: &Prediction) -> String {
+    let mut s = format!(
+        "prediction at {} deg: {} runs ({} x {} on {} packings; {} failed, {} reused)\n",
+        p.angle,
+        p.runs,
+        p.source,
+        p.draws.len(),
+        p.packing_seeds.len(),
+        p.failed,
+        p.reused
+    );
+    for o in &p.observables {
+        s += &format!(
+            "  {:<8} {:>4} points  {:.0}-{:.0} % band half-width {:.4} {} (mean), {:.4} (max)  -> {}\n",
+            o.observable.name(),
+            o.points,
+            100.0 * p.band[0],
+            100.0 * p.band[1],
+            o.mean_half_width,
+            o.observable.unit(),
+            o.max_half_width,
+            o.file
+        );
+        if let Some(c) = &o.measured {
+            s += &format!(
+                "           measured: {:.0} % of the points inside the band of a measurement (sigma {:.4}, half-width {:.4}); RMS of measured - median {:.2} predictive sd\n",
+                100.0 * c.inside,
+                c.sigma,
+                c.mean_half_width,
+                c.rms_over_sigma
+            );
+        }
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -703,41 +740,4 @@ mod tests {
             c.mean_half_width
         );
     }
-}
-
-/// A human summary of a prediction.
-pub fn summary_text(p: &Prediction) -> String {
-    let mut s = format!(
-        "prediction at {} deg: {} runs ({} x {} on {} packings; {} failed, {} reused)\n",
-        p.angle,
-        p.runs,
-        p.source,
-        p.draws.len(),
-        p.packing_seeds.len(),
-        p.failed,
-        p.reused
-    );
-    for o in &p.observables {
-        s += &format!(
-            "  {:<8} {:>4} points  {:.0}-{:.0} % band half-width {:.4} {} (mean), {:.4} (max)  -> {}\n",
-            o.observable.name(),
-            o.points,
-            100.0 * p.band[0],
-            100.0 * p.band[1],
-            o.mean_half_width,
-            o.observable.unit(),
-            o.max_half_width,
-            o.file
-        );
-        if let Some(c) = &o.measured {
-            s += &format!(
-                "           measured: {:.0} % of the points inside the band of a measurement (sigma {:.4}, half-width {:.4}); RMS of measured - median {:.2} predictive sd\n",
-                100.0 * c.inside,
-                c.sigma,
-                c.mean_half_width,
-                c.rms_over_sigma
-            );
-        }
-    }
-    s
 }

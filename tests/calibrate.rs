@@ -379,9 +379,9 @@ fn observables_measured_in_memory_equal_those_of_a_forward_runs_frames() {
         bounds,
     );
     cfg.targets = vec![Target {
-        profiles: Some(profiles),
-        tracers: Some(tracers),
-        front: Some(front.clone()),
+        profiles: Some(profiles.into()),
+        tracers: Some(tracers.into()),
+        front: Some(front.clone().into()),
         ..Target::area(19.0, fixture().join("area_19.csv"))
     }];
     let runner = LocalPool::new(0).unwrap();
@@ -441,7 +441,7 @@ fn observables_measured_in_memory_equal_those_of_a_forward_runs_frames() {
     // A front time past the run's end (the A(t) curve ends at 0.5 s) is named as such.
     let late = dir.join("late_front.csv");
     std::fs::write(&late, "t,x_front\n0.2,0.3\n0.6,0.4\n").unwrap();
-    cfg.targets[0].front = Some(late);
+    cfg.targets[0].front = Some(late.into());
     let e = calibrate(cfg, &dir.join("late"), &runner, true)
         .unwrap_err()
         .to_string();

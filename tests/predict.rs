@@ -126,10 +126,10 @@ fn repeats_at_two_angles_calibrate_and_predict_the_held_out_angle_within_its_ban
     // one answer: the posterior median, inside every 90 % interval, and so is the truth
     let h = r.headline.as_ref().unwrap();
     assert_eq!(h.source, "posterior median");
-    for k in 0..3 {
+    for (k, truth) in TRUTH.into_iter().enumerate() {
         let [lo, hi] = p.intervals[k];
         assert!(lo <= h.friction.0[k] && h.friction.0[k] <= hi, "{h:?}");
-        assert!(lo <= TRUTH[k] && TRUTH[k] <= hi, "truth {k}: {lo}..{hi}");
+        assert!(lo <= truth && truth <= hi, "truth {k}: {lo}..{hi}");
     }
     assert_eq!(p.draws.len(), flumecal::calibrate::posterior::STORED_DRAWS);
 
