@@ -24,6 +24,7 @@
 //! a fixed size, so the record is the same on any machine and after any resume.
 
 pub mod config;
+pub mod covariance;
 pub mod design;
 pub mod gp;
 pub mod objective;
