@@ -73,7 +73,7 @@ awk -v t="$l_time" -v p="$l_procs" -v n="$l_steps" -v m="$l_atoms" -v ours="$our
     printf "flumecal 2 threads: %.3e particle-steps/s = %.2fx our 1 thread, %.2fx LAMMPS 1 proc\n", ours2, ours2 / ours, ours2 / lammps
 }'
 
-# two threads have fast and slow spells (README, Performance): on a VM they follow how far
+# two threads have fast and slow spells (docs/results.md, Performance): on a VM they follow how far
 # apart the host puts the two virtual CPUs, which the bench measures as the round trip of a
 # cache line between two threads before and after each two-thread run. Whole runs of one and
 # two threads alternated, each pair's ratio with those round trips, the median and the best

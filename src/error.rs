@@ -69,7 +69,7 @@ fn at_line(line: usize) -> String {
 /// Result alias used throughout the library.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
-/// Process exit codes, documented in the README.
+/// Process exit codes, documented in docs/guide.md ("Exit codes").
 pub mod exit_code {
     /// Success.
     pub const OK: u8 = 0;

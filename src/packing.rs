@@ -180,6 +180,12 @@ fn worst_overlap(centres: &[[f64; 3]], diameters: &[f64]) -> Option<(usize, usiz
     worst
 }
 
+/// The file name of a ready packing in a packing folder: `a{angle}_s{seed}.csv` (angle in
+/// degrees as written, e.g. `a19_s1.csv`, `a24.5_s2.csv`).
+pub fn file_name(angle: f64, seed: u64) -> String {
+    format!("a{angle}_s{seed}.csv")
+}
+
 /// Path of the JSON sidecar of a packing file.
 pub fn record_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();

@@ -771,3 +771,107 @@ fn the_portable_kernel_gives_the_same_bits_as_the_avx2_one() {
         "the {kernel} and portable kernels differ"
     );
 }
+
+/// Every subcommand's `--help` reads as plain text: no rustdoc link syntax or Rust paths
+/// leak from the doc comments clap shows.
+#[test]
+fn help_texts_show_no_rustdoc_syntax() {
+    let top = String::from_utf8_lossy(&run(&["--help"]).stdout).into_owned();
+    let commands: Vec<String> = top
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+        .filter(|c| c != "help")
+        .collect();
+    assert!(commands.len() >= 10, "{commands:?}");
+    for c in std::iter::once(String::new()).chain(commands) {
+        let args: Vec<&str> = [c.as_str(), "--help"]
+            .into_iter()
+            .filter(|a| !a.is_empty())
+            .collect();
+        let o = run(&args);
+        assert!(o.status.success(), "{c}: {}", stderr(&o));
+        let text = String::from_utf8_lossy(&o.stdout);
+        for bad in ["[`", "::"] {
+            assert!(!text.contains(bad), "`{c} --help` shows `{bad}`:\n{text}");
+        }
+    }
+}
+
+/// The `flumecal ...` command lines of the README and the guide (in `sh` blocks, continued
+/// lines joined, and in inline code), split into arguments.
+fn documented_commands() -> Vec<(String, Vec<String>)> {
+    let mut out = Vec::new();
+    for doc in ["README.md", "docs/guide.md"] {
+        let text = std::fs::read_to_string(doc).unwrap();
+        let mut in_sh = false;
+        let mut pending = String::new();
+        for line in text.lines() {
+            if line.starts_with("```") {
+                in_sh = line == "```sh" && !in_sh;
+                continue;
+            }
+            let mut candidates = Vec::new();
+            if in_sh {
+                let code = line.split(" #").next().unwrap_or("").trim();
+                if let Some(rest) = code.strip_suffix('\\') {
+                    pending += rest;
+                    continue;
+                }
+                candidates.push(std::mem::take(&mut pending) + code);
+            } else {
+                candidates.extend(line.split('`').skip(1).step_by(2).map(str::to_string));
+            }
+            for c in candidates {
+                let c = c.trim();
+                let args = c
+                    .strip_prefix("flumecal ")
+                    .or_else(|| c.strip_prefix("cargo run --release -- "));
+                if let Some(args) = args {
+                    out.push((format!("{doc}: {c}"), shell_words(args)));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Splits a command line at blanks outside double quotes, the quotes removed.
+fn shell_words(line: &str) -> Vec<String> {
+    let (mut words, mut word, mut quoted) = (Vec::new(), String::new(), false);
+    for ch in line.chars() {
+        match ch {
+            '"' => quoted = !quoted,
+            c if c.is_whitespace() && !quoted => {
+                if !word.is_empty() {
+                    words.push(std::mem::take(&mut word));
+                }
+            }
+            c => word.push(c),
+        }
+    }
+    if !word.is_empty() {
+        words.push(word);
+    }
+    words
+}
+
+/// Every documented command line names a real subcommand and real options: each parses up
+/// to a `--help` put after it (clap checks the names before it prints the help).
+#[test]
+fn the_documented_command_lines_parse() {
+    let commands = documented_commands();
+    assert!(commands.len() >= 15, "{commands:?}");
+    let mut failed = Vec::new();
+    for (where_, args) in commands {
+        let mut args: Vec<&str> = args.iter().map(String::as_str).collect();
+        args.push("--help");
+        let o = run(&args);
+        if !o.status.success() {
+            failed.push(format!("{where_}\n{}", stderr(&o)));
+        }
+    }
+    assert!(failed.is_empty(), "{}", failed.join("\n"));
+}

@@ -34,7 +34,8 @@ fn every_preset_reads_and_prepares_and_matches_its_committed_report() {
         let cfg = CalibrationConfig::from_file(p).unwrap_or_else(|e| panic!("{e}"));
         let refinement = cfg.refinement_evaluations();
         let strategy = cfg.search.strategy;
-        cfg.prepare().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        cfg.prepare()
+            .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         // a committed report beside it (calib/NAME/report.json) was made with the refinement
         // the config resolves to
         let report = p.with_extension("").join("report.json");

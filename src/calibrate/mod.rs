@@ -349,7 +349,7 @@ pub(crate) fn prepare_packings(p: &Prepared, out: &Path, progress: &Progress) ->
             // filled with the scene's own friction, as `flumecal fill` does (the bundled
             // packings too): without friction the pour bounces over the reservoir's walls
             let scene = scene_for(cfg, t.angle, cfg.scene.pairs.friction());
-            let name = format!("a{}_s{seed}.csv", t.angle);
+            let name = packing::file_name(t.angle, seed);
             let found = dirs.iter().map(|d| d.join(&name)).find(|f| f.exists());
             let packing = match found {
                 Some(f) => {

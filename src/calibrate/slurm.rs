@@ -31,10 +31,12 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum RunnerKind {
-    /// This machine's cores ([`super::runner::LocalPool`]).
+    // runs in a `runner::LocalPool`; the doc lines are the CLI's help, so no links there
+    /// This machine's cores, one run per worker.
     #[default]
     Local,
-    /// A Slurm cluster, one job array per batch ([`SlurmRunner`]).
+    // runs through `SlurmRunner`
+    /// A Slurm cluster, one job array per batch.
     Slurm,
 }
 

@@ -692,39 +692,35 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
         );
     }
     let folder = shared.dir.join(&status.id);
-    let report: crate::calibrate::Report =
-        match std::fs::read_to_string(folder.join("out/report.json"))
-            .map_err(|e| e.to_string())
-            .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
-        {
-            Ok(r) => r,
-            Err(e) => {
-                return fail(
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    format!("reading its report: {e}"),
-                )
-            }
+    let report_path = folder.join("out/report.json");
+    // the scene, angle and friction as `simulate --report` takes them (its refusals too)
+    let (scene, point_source) =
+        match crate::commands::forward_scene(None, request.angle, None, Some(&report_path)) {
+            Ok(s) => s,
+            Err(e) => return fail(StatusCode::BAD_REQUEST, e.to_string()),
         };
-    let target = match request.angle {
-        Some(a) => report.targets.iter().position(|t| t.angle == a),
-        None => Some(0),
+    let report = match crate::predict::read_report(&report_path) {
+        Ok(r) => r,
+        Err(e) => {
+            return fail(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("reading its report: {e}"),
+            )
+        }
     };
-    let Some(t) = target.filter(|&t| t < report.targets.len()) else {
+    let angle = scene.angle;
+    let Some(t) = report.targets.iter().position(|t| t.angle == angle) else {
         return fail(
             StatusCode::BAD_REQUEST,
             "angle: not one of the calibration's targets",
         );
     };
-    let angle = report.targets[t].angle;
     let until = request.until.unwrap_or(report.targets[t].end_time);
     if !(until.is_finite() && until > 0.0 && until <= 60.0) {
         return fail(StatusCode::BAD_REQUEST, "until: must be 0 to 60 s");
     }
-    let mut scene = report.config.scene.clone();
-    scene.angle = angle;
-    scene.pairs.set_friction(report.forward_point().0);
     let seed = report.config.packing_seeds[0];
-    let name = format!("a{angle}_s{seed}.csv");
+    let name = crate::packing::file_name(angle, seed);
     let packing = [
         folder.join("input").join(&name),
         folder.join("out/packings").join(&name),
@@ -756,7 +752,6 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
     }
     let data = report.targets[t].data.clone();
     let calibration = status.id.clone();
-    let point_source = report.forward_point().1;
     std::thread::spawn(move || {
         let options = crate::simulate::ForwardOptions {
             until,
@@ -765,7 +760,7 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
             ..Default::default()
         };
         let measured = data.exists().then_some(data.as_path());
-        let source = format!("the {point_source} of calibration {calibration}");
+        let source = format!("{point_source} (calibration {calibration})");
         let request = crate::commands::SimulateRequest {
             scene: &scene,
             packing_path: &packing,
