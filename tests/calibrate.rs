@@ -104,7 +104,11 @@ fn twin_experiment_recovers_f_ss_within_0_05_and_bounds_f_sb_from_below() {
         f[1],
         TRUTH[1]
     );
-    assert_eq!(f[2], TRUTH[2]);
+    // f_sw is held by its equal bounds: no evaluation of the search moved it
+    assert!(
+        r.evaluations.iter().all(|e| e.friction.0[2] == TRUTH[2]),
+        "a fixed coefficient moved"
+    );
     // the grid did not contain the truth: the refinement found it
     assert!(r.evaluations.iter().any(|e| e.stage == Stage::NelderMead));
     assert!(

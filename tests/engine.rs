@@ -328,8 +328,13 @@ fn isolated_cluster_conserves_momentum_to_round_off() {
     let p0 = particles.momentum();
     let scale: f64 = (0..particles.len()).map(|k| particles.mass(k)).sum();
     let mut sim = Simulation::new(particles, vec![], c, settings(2e-6, [0.0; 3])).unwrap();
-    sim.run_steps(20_000).unwrap();
-    assert!(sim.contact_count() > 0 || sim.neighbors().rebuilds > 1);
+    // the spheres must collide, or there is nothing to conserve: contacts seen at the checks
+    let mut contacts_seen = 0;
+    for _ in 0..200 {
+        sim.run_steps(100).unwrap();
+        contacts_seen += sim.contact_count();
+    }
+    assert!(contacts_seen >= 20, "{contacts_seen} contacts seen");
     let p1 = sim.particles.momentum();
     for a in 0..3 {
         // round-off: 1e-12 of the total mass times 1 m/s

@@ -11,10 +11,14 @@ fn scene() -> Scene {
     Scene::from_file(Path::new("tests/data/small.toml")).unwrap()
 }
 
-/// One packing shared by the tests of this file (filled once, seed 1).
+/// One packing shared by the tests of this file (filled once, seed 1), with its record.
+fn filled() -> &'static (Packing, packing::PackingRecord) {
+    static P: OnceLock<(Packing, packing::PackingRecord)> = OnceLock::new();
+    P.get_or_init(|| packing::fill(&scene(), 1, true).unwrap())
+}
+
 fn packing() -> &'static Packing {
-    static P: OnceLock<Packing> = OnceLock::new();
-    P.get_or_init(|| packing::fill(&scene(), 1, true).unwrap().0)
+    &filled().0
 }
 
 /// A/A0 at `until` for a run at `angle` with friction `f`.
@@ -33,9 +37,38 @@ fn fill_gives_the_requested_count_inside_the_reservoir_at_rest() {
     let p = packing();
     assert_eq!(p.len(), 200);
     p.validate(Path::new("fill"), &s).unwrap();
-    // levelled: the spread of the top layer is small
     let top = p.centres.iter().map(|c| c[1]).fold(0.0, f64::max);
     assert!(top < s.reservoir.height, "top sphere at {top} m");
+    // levelled: no sphere above the recorded surface (the extra spheres poured above it were
+    // removed), and the top layer spans the reservoir: in each quarter of its length the
+    // highest centre lies within 2.5 D of the surface, 1.5 D on average (the resettling under
+    // the 24 degree tilt slumps the upstream end by about 1.6 D in this 200-sphere reservoir;
+    // an unlevelled pile or a heap stands far above or below)
+    let surface = filled().1.surface_height;
+    let d = s.spheres.diameter;
+    assert!(
+        top <= surface + 1e-9,
+        "top {top} above the surface {surface}"
+    );
+    let drops: Vec<f64> = (0..4)
+        .map(|q| {
+            let (x0, x1) = (
+                q as f64 * s.reservoir.length / 4.0,
+                (q + 1) as f64 * s.reservoir.length / 4.0,
+            );
+            let highest = p
+                .centres
+                .iter()
+                .filter(|c| c[0] >= x0 && c[0] < x1)
+                .map(|c| c[1])
+                .fold(0.0, f64::max);
+            (surface - highest) / d
+        })
+        .collect();
+    assert!(
+        drops.iter().all(|&x| x < 2.5) && drops.iter().sum::<f64>() / 4.0 < 1.5,
+        "the top layer's depth below the surface per quarter, in diameters: {drops:?}"
+    );
 }
 
 #[test]
