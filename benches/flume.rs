@@ -3,7 +3,8 @@
 //! Prints particle-steps per second and wall seconds per simulated second on one and two
 //! threads, and the peak resident memory. `cargo bench --bench flume`
 //! (FLUMECAL_BENCH_TEND sets the simulated time). On two threads it also prints the
-//! core-to-core round trip of a cache line before and after the run (see `common`).
+//! core-to-core round trip of a cache line before and after the run (see `common`), and the
+//! time of one projected-area measurement of the whole packing.
 
 use flumecal::flume::Scene;
 use flumecal::packing;
@@ -51,6 +52,24 @@ fn main() {
             "flume/full-size-19deg {threads} thread(s): {rate:.3e} particle-steps/s, {per_second:.1} wall s per simulated s, A/A0({t_end} s) = {area:.4}"
         );
     }
+    // the projected area of the whole packing (the A(t) probe's work at each sample)
+    let settings = flumecal::measure::area::AreaSettings::default();
+    let calls = 20;
+    let start = Instant::now();
+    let mut area = 0.0;
+    for _ in 0..calls {
+        area += flumecal::measure::area::projected_area(
+            &packing.centres,
+            &packing.diameters,
+            &settings,
+        );
+    }
+    println!(
+        "measure/projected-area {} discs: {:.3} ms per call (A = {:.4e} m^2)",
+        packing.len(),
+        start.elapsed().as_secs_f64() * 1e3 / calls as f64,
+        area / calls as f64
+    );
     println!(
         "peak resident memory: {:.1} MB",
         peak_rss_mb().unwrap_or(f64::NAN)

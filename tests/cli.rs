@@ -764,7 +764,13 @@ fn the_portable_kernel_gives_the_same_bits_as_the_avx2_one() {
     let (portable, forced) = simulate("portable", Some("portable"));
     assert_eq!(forced, "portable");
     if kernel == "portable" {
-        eprintln!("this CPU has no AVX2: both runs used the portable kernel");
+        // .ci/run sets FLUMECAL_REQUIRE_AVX=1 where the CPU has AVX2, so the comparison
+        // cannot pass there by comparing the portable kernel with itself
+        assert!(
+            std::env::var("FLUMECAL_REQUIRE_AVX").as_deref() != Ok("1"),
+            "FLUMECAL_REQUIRE_AVX=1 but the default run used the portable kernel"
+        );
+        eprintln!("this CPU has no AVX2: both runs used the portable kernel (nothing compared)");
     }
     assert!(
         default == portable,

@@ -5,7 +5,7 @@ use flumecal::calibrate::config::CalibrationConfig;
 use flumecal::contact::{ContactModel, ContactTable, Material, PairInput, PairKind};
 use flumecal::engine::walls::closed_box;
 use flumecal::engine::{EngineSettings, Particles, Simulation};
-use flumecal::flume::{parse_toml, Scene};
+use flumecal::flume::{locate_in_toml, parse_toml, Scene};
 use flumecal::measure::{curve, profiles, trajectories};
 use flumecal::packing;
 use flumecal::Error;
@@ -15,17 +15,19 @@ use std::path::Path;
 /// Every loader on the same text: Ok or an error that names the file; never a panic.
 fn all_loaders(text: &str) -> Vec<Result<(), Error>> {
     let f = Path::new("input.csv");
+    let toml = Path::new("input.toml");
     let scene = Scene::default();
     vec![
         curve::parse_area_curve(f, text).map(|_| ()),
         profiles::parse_measured_profiles(f, text).map(|_| ()),
         trajectories::parse_tracers(f, text).map(|_| ()),
         packing::parse(f, text, &scene).map(|_| ()),
-        parse_toml::<Scene>(Path::new("input.toml"), text)
-            .and_then(|s| s.validate())
+        // as `from_file` reads them: a setting out of range is located in the file
+        parse_toml::<Scene>(toml, text)
+            .and_then(|s| s.validate().map_err(|e| locate_in_toml(toml, text, e)))
             .map(|_| ()),
-        parse_toml::<CalibrationConfig>(Path::new("input.toml"), text)
-            .and_then(|c| c.validate())
+        parse_toml::<CalibrationConfig>(toml, text)
+            .and_then(|c| c.validate().map_err(|e| locate_in_toml(toml, text, e)))
             .map(|_| ()),
     ]
 }
@@ -35,9 +37,7 @@ fn assert_named(text: &str) {
         if let Err(e) = r {
             let m = e.to_string();
             assert!(
-                m.contains("input.csv")
-                    || m.contains("input.toml")
-                    || matches!(e, Error::Config { .. }),
+                m.contains("input.csv") || m.contains("input.toml"),
                 "error does not name the file: {m}"
             );
         }

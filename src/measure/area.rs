@@ -302,25 +302,4 @@ mod tests {
             assert!(rel < 5e-3, "{layers} layers: {a} vs {reference} ({rel})");
         }
     }
-
-    #[test]
-    fn dense_packing_is_fast() {
-        let (c, d) = dense_packing(10);
-        let s = AreaSettings::default();
-        let n = 20;
-        let start = std::time::Instant::now();
-        let mut a = 0.0;
-        for _ in 0..n {
-            a += projected_area(&c, &d, &s);
-        }
-        let per_call = start.elapsed().as_secs_f64() / n as f64;
-        eprintln!(
-            "{} discs: {:.3} ms per call (A = {:.4e} m^2)",
-            c.len(),
-            per_call * 1e3,
-            a / n as f64
-        );
-        // Generous bound (a few ms expected in an optimised build; debug builds are slower).
-        assert!(per_call < 0.5, "{per_call} s per call");
-    }
 }

@@ -534,13 +534,11 @@ mod tests {
         assert_eq!(p.len(), 2);
         assert!((p[0].unwrap() - 3.5 * D).abs() < 1e-12, "{p:?}");
         assert!((p[1].unwrap() - 0.5 * D).abs() < 1e-12, "{p:?}");
-        // the front from the frame at 0.1 s
-        let f = sheared(0.1);
-        let radii: Vec<f64> = f.diameters.iter().map(|d| 0.5 * d).collect();
-        assert_eq!(
-            rec.simulated.front[0],
-            Some(front_position(&f.centres, &radii, 0.1))
-        );
+        // the front at 0.1 s: 108 spheres past the gate at 0.1 m (36 of the sheared layer, all
+        // 72 of the moving one, whose leading column stands at 11.5 D + 0.1 m in every row), so
+        // one stray left out of the edges x + D/2 still leaves that column: 0.1 m + 12 D
+        let front = rec.simulated.front[0].unwrap();
+        assert!((front - (0.1 + 12.0 * D)).abs() < 1e-12, "{front}");
         // the plan keeps what the run measures and drops the measured values
         let plan = obs.plan();
         assert_eq!(plan.events(), obs.events());
