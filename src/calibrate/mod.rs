@@ -25,6 +25,7 @@
 
 pub mod config;
 pub mod covariance;
+pub mod coverage;
 pub mod design;
 pub mod gp;
 pub mod objective;
