@@ -105,6 +105,48 @@ pub struct ObservableBand {
     /// The comparison with the measurement, when one was given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub measured: Option<Comparison>,
+    /// For A(t) measured past the calibration's window (`search.window_end`): the points
+    /// inside the band before and after it (after it the model extrapolates).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowSplit>,
+}
+
+/// The measured points inside the band within the calibration's window and after it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowSplit {
+    /// The calibration's window end (s).
+    pub window_end: f64,
+    /// (inside the band, points) at times up to the window's end.
+    pub within: [usize; 2],
+    /// (inside the band, points) at later times.
+    pub after: [usize; 2],
+}
+
+/// How many `measured` values at `times` lie inside their band of a measurement, up to
+/// `window_end` and after it; `None` when no time is after it.
+pub fn window_split(
+    times: &[f64],
+    bands: &[PointBand],
+    measured: &[f64],
+    window_end: f64,
+) -> Option<WindowSplit> {
+    let mut split = WindowSplit {
+        window_end,
+        within: [0, 0],
+        after: [0, 0],
+    };
+    for ((t, b), m) in times.iter().zip(bands).zip(measured) {
+        let side = if *t <= window_end + 1e-9 {
+            &mut split.within
+        } else {
+            &mut split.after
+        };
+        side[1] += 1;
+        if b.measured[0] <= *m && *m <= b.measured[1] {
+            side[0] += 1;
+        }
+    }
+    (split.after[1] > 0).then_some(split)
 }
 
 /// A measurement against the prediction.
@@ -387,7 +429,7 @@ pub fn predict(req: &PredictRequest, runner: &dyn Runner, quiet: bool) -> Result
                     .into(),
         });
     }
-    let observables = write_bands(&prepared, req, &runs)?;
+    let observables = write_bands(&prepared, req, &runs, report.config.search.window_end)?;
     let prediction = Prediction {
         version: env!("CARGO_PKG_VERSION").to_string(),
         report: req.report.clone(),
@@ -467,6 +509,7 @@ fn write_bands(
     prepared: &Prepared,
     req: &PredictRequest,
     runs: &[&RunResult],
+    window_end: Option<f64>,
 ) -> Result<Vec<ObservableBand>> {
     let obs = &prepared.observations[0];
     let curve = &prepared.curves[0];
@@ -517,12 +560,17 @@ fn write_bands(
             measured.as_deref(),
             req.angle,
         )?;
+        let window = match (kind, window_end, measured.as_deref()) {
+            (Observable::Area, Some(w), Some(m)) => window_split(&curve.times, &bands, m, w),
+            _ => None,
+        };
         out.push(ObservableBand {
             observable: kind,
             points: bands.len(),
             file,
             mean_half_width: half.iter().sum::<f64>() / half.len() as f64,
             max_half_width: half.iter().copied().fold(0.0, f64::max),
+            window,
             measured: measured.map(|m| {
                 compare(
                     &bands,
@@ -681,6 +729,12 @@ pub fn summary_text(p: &Prediction) -> String {
                 c.rms_over_sigma
             );
         }
+        if let Some(w) = &o.window {
+            s += &format!(
+                "           inside the calibration's window (to {} s): {} of {}; after it, where the model extrapolates: {} of {}\n",
+                w.window_end, w.within[0], w.within[1], w.after[0], w.after[1]
+            );
+        }
     }
     s
 }
@@ -739,5 +793,23 @@ mod tests {
             "{}",
             c.mean_half_width
         );
+    }
+
+    #[test]
+    fn the_window_split_counts_points_before_and_after_the_window() {
+        let band = |lo: f64, hi: f64| PointBand {
+            median: 0.5 * (lo + hi),
+            model: [lo, hi],
+            measured: [lo, hi],
+            spread: 0.0,
+        };
+        let times = [0.0, 0.25, 0.5, 0.75, 1.0];
+        let bands: Vec<PointBand> = (0..5).map(|_| band(0.4, 0.6)).collect();
+        // inside, inside, outside | inside, outside
+        let measured = [0.5, 0.45, 0.7, 0.55, 0.3];
+        let w = window_split(&times, &bands, &measured, 0.5).unwrap();
+        assert_eq!((w.within, w.after), ([2, 3], [1, 2]));
+        // nothing after the window: no split
+        assert_eq!(window_split(&times, &bands, &measured, 1.0), None);
     }
 }
