@@ -220,6 +220,19 @@ fn wait_state(port: u16, id: &str, states: &[&str], limit: Duration) -> serde_js
     }
 }
 
+/// Polls the status at `path` until its state is no longer "running".
+fn wait_finished(port: u16, path: &str, limit: Duration) -> serde_json::Value {
+    let start = Instant::now();
+    loop {
+        let v = json(&get(port, path).1);
+        if v["state"] != "running" {
+            return v;
+        }
+        assert!(start.elapsed() < limit, "{path}: {v}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 fn objectives(report: &serde_json::Value) -> Vec<serde_json::Value> {
     report["evaluations"]
         .as_array()
@@ -315,15 +328,11 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
     );
     assert_eq!(code, 201, "{answer}");
     let sim = json(&answer)["id"].as_str().unwrap().to_string();
-    let start = Instant::now();
-    let status = loop {
-        let v = json(&get(port, &format!("/api/simulations/{sim}")).1);
-        if v["state"] != "running" {
-            break v;
-        }
-        assert!(start.elapsed() < Duration::from_secs(60), "{v}");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let status = wait_finished(
+        port,
+        &format!("/api/simulations/{sim}"),
+        Duration::from_secs(60),
+    );
     assert_eq!(status["state"], "done", "{status}");
     assert_eq!(status["friction"], report["headline"]["friction"]);
     let (code, area) = get(port, &format!("/api/simulations/{sim}/area.csv"));
@@ -369,15 +378,11 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
     let (code, answer) = request(port, "POST", "/api/predictions", &[], body.as_bytes());
     assert_eq!(code, 201, "{answer}");
     let pid = json(&answer)["id"].as_str().unwrap().to_string();
-    let start = Instant::now();
-    let predicted = loop {
-        let v = json(&get(port, &format!("/api/predictions/{pid}")).1);
-        if v["state"] != "running" {
-            break v;
-        }
-        assert!(start.elapsed() < Duration::from_secs(120), "{v}");
-        std::thread::sleep(Duration::from_millis(200));
-    };
+    let predicted = wait_finished(
+        port,
+        &format!("/api/predictions/{pid}"),
+        Duration::from_secs(120),
+    );
     assert_eq!(predicted["state"], "done", "{predicted}");
     let p = &predicted["prediction"];
     assert_eq!(

@@ -117,6 +117,22 @@ struct Shared {
 }
 
 impl Shared {
+    /// The status of a finished calibration, or the response that refuses: 404 for none,
+    /// 409 for one not done.
+    #[allow(clippy::result_large_err)]
+    fn done(&self, id: &str) -> std::result::Result<Status, Response> {
+        let Some(status) = self.status(id) else {
+            return Err(fail(StatusCode::NOT_FOUND, format!("no calibration {id}")));
+        };
+        if status.state != CalibrationState::Done {
+            return Err(fail(
+                StatusCode::CONFLICT,
+                format!("calibration {} is {:?}, not done", status.id, status.state),
+            ));
+        }
+        Ok(status)
+    }
+
     fn status(&self, id: &str) -> Option<Status> {
         self.statuses
             .lock()
@@ -679,18 +695,10 @@ async fn simulate(State(shared): State<Arc<Shared>>, body: Bytes) -> Response {
         Ok(r) => r,
         Err(e) => return fail(StatusCode::BAD_REQUEST, format!("request body: {e}")),
     };
-    let Some(status) = shared.status(&request.calibration) else {
-        return fail(
-            StatusCode::NOT_FOUND,
-            format!("no calibration {}", request.calibration),
-        );
+    let status = match shared.done(&request.calibration) {
+        Ok(s) => s,
+        Err(response) => return response,
     };
-    if status.state != CalibrationState::Done {
-        return fail(
-            StatusCode::CONFLICT,
-            format!("calibration {} is {:?}, not done", status.id, status.state),
-        );
-    }
     let folder = shared.dir.join(&status.id);
     let report_path = folder.join("out/report.json");
     // the scene, angle and friction as `simulate --report` takes them (its refusals too)

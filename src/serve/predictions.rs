@@ -5,7 +5,7 @@
 //! one of the calibration's targets (a held-out one included), its uploaded measurements are
 //! compared with the band.
 
-use super::{fail, next_id, safe_name, CalibrationState, Shared};
+use super::{fail, next_id, safe_name, Shared};
 use crate::calibrate::config::CalibrationConfig;
 use crate::io;
 use crate::predict::{PredictRequest, Prediction};
@@ -107,18 +107,10 @@ pub(super) async fn submit(State(shared): State<Arc<Shared>>, body: Bytes) -> Re
     if let Err(m) = check(&request) {
         return fail(StatusCode::BAD_REQUEST, m);
     }
-    let Some(status) = shared.status(&request.calibration) else {
-        return fail(
-            StatusCode::NOT_FOUND,
-            format!("no calibration {}", request.calibration),
-        );
+    let status = match shared.done(&request.calibration) {
+        Ok(s) => s,
+        Err(response) => return response,
     };
-    if status.state != CalibrationState::Done {
-        return fail(
-            StatusCode::CONFLICT,
-            format!("calibration {} is {:?}, not done", status.id, status.state),
-        );
-    }
     let folder = shared.dir.join(&status.id);
     let report_path = folder.join("out/report.json");
     // the same refusals as `flumecal predict` (no posterior, no draws), before any thread
