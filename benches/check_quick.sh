@@ -18,7 +18,10 @@ def rows(r):
 problems = []
 if ref["version"] != new["version"]:
     problems.append(f"version {ref['version']} -> {new['version']} (regenerate the reference if the engine changed on purpose)")
-for key in ["best", "noise_floor", "posterior"]:
+# the best evaluated run is `best_evaluation` since 0.6.0's headline (`best` before)
+for r in (ref, new):
+    r.setdefault("best_evaluation", r.get("best"))
+for key in ["best_evaluation", "headline", "noise_floor", "posterior"]:
     if ref.get(key) != new.get(key):
         problems.append(f"{key} differs:\n  reference {ref.get(key)}\n  this run  {new.get(key)}")
 a, b = rows(ref), rows(new)
@@ -29,6 +32,6 @@ if problems:
     print("the main job's report differs from calib/quick/report.json:")
     print("\n".join(problems))
     sys.exit(1)
-print(f"the main job matches calib/quick/report.json: {len(b)} evaluations, best {new['best']['friction']}, "
+print(f"the main job matches calib/quick/report.json: {len(b)} evaluations, best {new['best_evaluation']['friction']}, "
       f"wall {new['wall_seconds']:.1f} s (reference {ref['wall_seconds']:.1f} s)")
 PY
