@@ -220,6 +220,24 @@ fn wait_state(port: u16, id: &str, states: &[&str], limit: Duration) -> serde_js
     }
 }
 
+/// The DOM of `url` after headless Chromium ran its scripts (10 s of virtual time).
+fn dump_dom(chromium: &str, profile: &Path, url: &str) -> String {
+    let o = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--virtual-time-budget=10000",
+            "--timeout=20000",
+            "--dump-dom",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(url)
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
 /// Polls the status at `path` until its state is no longer "running".
 fn wait_finished(port: u16, path: &str, limit: Duration) -> serde_json::Value {
     let start = Instant::now();
@@ -485,20 +503,7 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
         .expect("headless Chromium is needed for the dashboard test: apt-get install chromium (.ci/run does)");
     let url = format!("http://127.0.0.1:{port}/#/calibrations/{id}");
     let profile = inputs.dir.join("chromium-profile");
-    let o = Command::new(chromium)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--virtual-time-budget=10000",
-            "--timeout=20000",
-            "--dump-dom",
-        ])
-        .arg(format!("--user-data-dir={}", profile.display()))
-        .arg(&url)
-        .output()
-        .unwrap();
-    let dom = String::from_utf8_lossy(&o.stdout);
+    let dom = dump_dom(chromium, &profile, &url);
     let f = report["best_evaluation"]["friction"].as_array().unwrap();
     let shown = format!(
         "f_ss = {:.4}, f_sb = {:.4}, f_sw = {:.4}",
@@ -515,20 +520,11 @@ fn submit_watch_events_fetch_report_and_plots_cancel_and_refuse_bad_uploads() {
         "{dom}"
     );
     // the prediction's page shows the band beside the measurement and the share inside
-    let o = Command::new(chromium)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--virtual-time-budget=10000",
-            "--timeout=20000",
-            "--dump-dom",
-        ])
-        .arg(format!("--user-data-dir={}", profile.display()))
-        .arg(format!("http://127.0.0.1:{port}/#/predictions/{pid}"))
-        .output()
-        .unwrap();
-    let dom = String::from_utf8_lossy(&o.stdout);
+    let dom = dump_dom(
+        chromium,
+        &profile,
+        &format!("http://127.0.0.1:{port}/#/predictions/{pid}"),
+    );
     let share = format!("{:.0} %", 100.0 * inside);
     assert!(
         dom.contains("measured points inside the band")
