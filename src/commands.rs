@@ -188,6 +188,8 @@ pub fn simulate(request: &SimulateRequest) -> Result<Summary> {
         quiet,
         force,
     } = *request;
+    // every refusal before the run folder is touched: a refused run writes nothing
+    options.validate()?;
     let measured = data.map(curve::read_area_curve).transpose()?;
     let packing = packing::read(packing_path, scene)?;
     packing.check_count(packing_path, scene)?;

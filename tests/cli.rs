@@ -361,7 +361,7 @@ fn ctrl_c_during_simulate_saves_and_the_rerun_resumes_to_the_same_numbers() {
             "--friction".into(),
             "0.3,0.2,0.1".into(),
             "--until".into(),
-            "0.8".into(),
+            "3.0".into(),
             "--out".into(),
             out.display().to_string(),
             "--quiet".into(),
@@ -379,13 +379,14 @@ fn ctrl_c_during_simulate_saves_and_the_rerun_resumes_to_the_same_numbers() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(1000));
+    std::thread::sleep(Duration::from_millis(700));
     Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
         .unwrap();
     let o = child.wait_with_output().unwrap();
-    // 0.8 s of 200 spheres is about 8e7 particle-steps: far longer than the 1 s we wait
+    // 3 s of 200 spheres is about 3e8 particle-steps, several seconds of work: far longer
+    // than the 0.7 s we wait
     assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
     assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
     assert!(cut.join("checkpoint.json").exists());
@@ -680,9 +681,11 @@ fn an_output_folder_holds_one_run_and_force_clears_it() {
         "--until",
         "-1",
         "--out",
-        "x",
+        dir.join("refused").to_str().unwrap(),
     ]);
     assert_fails(&o, 2, &["until", "-1", "positive"]);
+    // a refused run writes nothing
+    assert!(!dir.join("refused").exists(), "a refused run left a folder");
     // a calibration folder of other settings is refused too, naming them
     let config = dir.join("calib.toml");
     let cal = dir.join("one-calibration");
