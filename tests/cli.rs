@@ -350,18 +350,22 @@ fn a_second_calibration_on_the_same_folder_is_refused() {
 #[test]
 fn ctrl_c_during_simulate_saves_and_the_rerun_resumes_to_the_same_numbers() {
     let dir = fixture();
-    let packing = dir.join("packings/a24_s1.csv");
+    // the full flume on its bundled packing, one thread: the small scene empties within a
+    // second of wall time on a fast machine, before any signal could arrive
+    let packing = Path::new("data/packings/a24_s1.csv");
     let args = |out: &Path| {
         vec![
             "simulate".to_string(),
-            "--scene".into(),
-            "tests/data/small.toml".into(),
+            "--angle".into(),
+            "24".into(),
+            "--threads".into(),
+            "1".into(),
             "--packing".into(),
             packing.display().to_string(),
             "--friction".into(),
             "0.3,0.2,0.1".into(),
             "--until".into(),
-            "3.0".into(),
+            "0.15".into(),
             "--out".into(),
             out.display().to_string(),
             "--quiet".into(),
@@ -379,14 +383,14 @@ fn ctrl_c_during_simulate_saves_and_the_rerun_resumes_to_the_same_numbers() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(700));
+    std::thread::sleep(Duration::from_millis(1000));
     Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
         .unwrap();
     let o = child.wait_with_output().unwrap();
-    // 3 s of 200 spheres is about 3e8 particle-steps, several seconds of work: far longer
-    // than the 0.7 s we wait
+    // 0.15 s of 2937 spheres on one thread is about 4 s of work: far longer than the 1 s we
+    // wait
     assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
     assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
     assert!(cut.join("checkpoint.json").exists());
