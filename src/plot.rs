@@ -292,13 +292,17 @@ pub fn plot_fit(
     let (_, a1) = span(vs.chain([1.0]), (0.0, 1.0));
     let residual: Vec<(f64, f64)> = measured
         .iter()
-        .filter_map(|&(t, m)| crate::measure::curve::interpolate(simulated, t).map(|s| (t, s - m)))
+        .filter_map(|&(t, m)| {
+            crate::measure::curve::interpolate(simulated, t, crate::measure::curve::Outside::Clamp)
+                .map(|s| (t, s - m))
+        })
         .filter(|p| p.1.is_finite())
         .collect();
     let spread: Vec<(f64, f64, f64)> = band
         .iter()
         .filter_map(|&(t, lo, hi)| {
-            crate::measure::curve::interpolate(measured, t).map(|m| (t, lo - m, hi - m))
+            crate::measure::curve::interpolate(measured, t, crate::measure::curve::Outside::Clamp)
+                .map(|m| (t, lo - m, hi - m))
         })
         .filter(|b| b.1.is_finite() && b.2.is_finite())
         .collect();

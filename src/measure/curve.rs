@@ -126,18 +126,34 @@ pub fn read_area_curve(path: &Path) -> Result<AreaCurve> {
     parse_area_curve(path, &io::read_text(path)?)
 }
 
-/// Linear interpolation of sampled (t, y), sorted by t, at `t`; clamps outside the range.
-pub fn interpolate(samples: &[(f64, f64)], t: f64) -> Option<f64> {
-    let first = samples.first()?;
-    if t <= first.0 {
+/// What [`interpolate`] gives outside its table's range.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outside {
+    /// The nearest end's value (a curve that has stopped stays where it stopped).
+    Clamp,
+    /// None (a profile has no value above the flow's surface).
+    Nothing,
+}
+
+/// Linear interpolation in a table of (x, y) sorted by x, at `at`; outside the range as
+/// `outside` says. Repeated x take the later y.
+pub fn interpolate(table: &[(f64, f64)], at: f64, outside: Outside) -> Option<f64> {
+    let (first, last) = (table.first()?, table.last()?);
+    if at < first.0 || at > last.0 {
+        return match outside {
+            Outside::Clamp => Some(if at < first.0 { first.1 } else { last.1 }),
+            Outside::Nothing => None,
+        };
+    }
+    let k = table.partition_point(|p| p.0 < at);
+    if k == 0 {
         return Some(first.1);
     }
-    let k = samples.partition_point(|s| s.0 < t);
-    if k >= samples.len() {
-        return samples.last().map(|s| s.1);
+    let (a, b) = (table[k - 1], table[k]);
+    if b.0 <= a.0 {
+        return Some(b.1);
     }
-    let (a, b) = (samples[k - 1], samples[k]);
-    Some(a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0))
+    Some(a.1 + (b.1 - a.1) * (at - a.0) / (b.0 - a.0))
 }
 
 #[cfg(test)]
@@ -193,8 +209,10 @@ mod tests {
     #[test]
     fn interpolates_linearly_and_clamps() {
         let s = [(0.0, 1.0), (1.0, 0.0)];
-        assert_eq!(interpolate(&s, 0.25), Some(0.75));
-        assert_eq!(interpolate(&s, -1.0), Some(1.0));
-        assert_eq!(interpolate(&s, 2.0), Some(0.0));
+        assert_eq!(interpolate(&s, 0.25, Outside::Clamp), Some(0.75));
+        assert_eq!(interpolate(&s, -1.0, Outside::Clamp), Some(1.0));
+        assert_eq!(interpolate(&s, -1.0, Outside::Nothing), None);
+        assert_eq!(interpolate(&s, 2.0, Outside::Clamp), Some(0.0));
+        assert_eq!(interpolate(&s, 2.0, Outside::Nothing), None);
     }
 }

@@ -303,7 +303,7 @@ pub fn profile_value(profile: &[(f64, f64)], y: f64, diameter: f64) -> f64 {
     if y >= last.0 {
         return if y <= last.0 + diameter { last.1 } else { 0.0 };
     }
-    super::profiles::interpolate(profile, y).unwrap_or(0.0)
+    super::curve::interpolate(profile, y, super::curve::Outside::Nothing).unwrap_or(0.0)
 }
 
 /// Measures [`Observations`] along one run: told of each event frame in time order.

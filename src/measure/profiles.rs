@@ -5,6 +5,7 @@
 //! (central difference), the spheres adjacent to the sidewall, and averaging boxes of side
 //! 2D shifted by D along y ([`depth_profile`]).
 
+use super::curve::{interpolate, Outside};
 use super::frames::{frame_at, ptv_frame_velocities, Frame};
 use super::velocity::{depth_profile, WallFilter};
 use crate::error::{Error, Result};
@@ -281,7 +282,7 @@ pub fn compare_profiles(
             sim.sort_by(|a, b| a.0.total_cmp(&b.0));
             let (mut n, mut skipped, mut sum) = (0, 0, 0.0);
             for p in measured.iter().filter(|p| same(p.t, t) && same(p.x, x)) {
-                match interpolate(&sim, p.y) {
+                match interpolate(&sim, p.y, Outside::Nothing) {
                     Some(u) => {
                         n += 1;
                         sum += (u - p.u) * (u - p.u);
@@ -302,23 +303,6 @@ pub fn compare_profiles(
             }
         })
         .collect()
-}
-
-/// Linear interpolation in a table sorted by its first value; None outside its range.
-pub(crate) fn interpolate(table: &[(f64, f64)], at: f64) -> Option<f64> {
-    let (first, last) = (table.first()?, table.last()?);
-    if at < first.0 || at > last.0 {
-        return None;
-    }
-    let k = table.partition_point(|p| p.0 < at);
-    if k == 0 {
-        return Some(first.1);
-    }
-    let (a, b) = (table[k - 1], table[k]);
-    if b.0 <= a.0 {
-        return Some(b.1);
-    }
-    Some(a.1 + (b.1 - a.1) * (at - a.0) / (b.0 - a.0))
 }
 
 /// Writes `profiles.csv` (t,x,y,u_sim,v_sim,area) into `dir` and, with a comparison,
@@ -485,11 +469,11 @@ mod tests {
     #[test]
     fn interpolation_is_linear_inside_and_none_outside() {
         let t = [(0.0, 0.0), (1.0, 2.0), (3.0, 0.0)];
-        assert_eq!(interpolate(&t, 0.5), Some(1.0));
-        assert_eq!(interpolate(&t, 2.0), Some(1.0));
-        assert_eq!(interpolate(&t, 3.0), Some(0.0));
-        assert_eq!(interpolate(&t, 0.0), Some(0.0));
-        assert_eq!(interpolate(&t, 3.1), None);
-        assert_eq!(interpolate(&[], 0.0), None);
+        assert_eq!(interpolate(&t, 0.5, Outside::Nothing), Some(1.0));
+        assert_eq!(interpolate(&t, 2.0, Outside::Nothing), Some(1.0));
+        assert_eq!(interpolate(&t, 3.0, Outside::Nothing), Some(0.0));
+        assert_eq!(interpolate(&t, 0.0, Outside::Nothing), Some(0.0));
+        assert_eq!(interpolate(&t, 3.1, Outside::Nothing), None);
+        assert_eq!(interpolate(&[], 0.0, Outside::Nothing), None);
     }
 }

@@ -5,8 +5,8 @@
 //! Tracers file: CSV with header `id,t,x,y` (tracer id; s; m; m). The row with t = 0 gives a
 //! tracer's start position (exactly one per tracer); further rows, optional, its measured path.
 
+use super::curve::{interpolate, Outside};
 use super::frames::{frame_at, list_frames, read_frame, Frame};
-use super::profiles::interpolate;
 use super::velocity::WallFilter;
 use crate::error::{Error, Result};
 use crate::io;
@@ -287,7 +287,10 @@ fn finish(tracks: &mut [TracerTrack], tracers: &[Tracer]) {
         let ys: Vec<(f64, f64)> = track.path.iter().map(|p| (p.0, p.1[1])).collect();
         let measured = std::iter::once((0.0, tracer.start)).chain(tracer.path.iter().copied());
         for (t, m) in measured {
-            match (interpolate(&xs, t), interpolate(&ys, t)) {
+            match (
+                interpolate(&xs, t, Outside::Nothing),
+                interpolate(&ys, t, Outside::Nothing),
+            ) {
                 (Some(x), Some(y)) => track.errors.push((t, (x - m[0]).hypot(y - m[1]))),
                 _ => track.skipped += 1,
             }
