@@ -21,8 +21,8 @@
 //! pool or on Slurm like a calibration's.
 
 use crate::calibrate::config::{CalibrationConfig, Files, Prepared, Target};
-use crate::calibrate::runner::{Job, RunObserver, RunResult, Runner, Store};
-use crate::calibrate::{BatchObserver, Progress, Report};
+use crate::calibrate::runner::{RunResult, Runner, Store};
+use crate::calibrate::{stored_or_run, Progress, Report};
 use crate::error::{Error, Result};
 use crate::io;
 use crate::measure::curve::AreaCurve;
@@ -411,7 +411,14 @@ pub fn predict(req: &PredictRequest, runner: &dyn Runner, quiet: bool) -> Result
             ));
         }
     }
-    let results = run_all(&jobs, labels, &store, runner, &progress)?;
+    let results = stored_or_run(
+        &jobs,
+        &labels,
+        (&store, runner),
+        &progress,
+        true,
+        "prediction run",
+    )?;
     progress.bar.finish_and_clear();
     let reused = results.iter().filter(|r| r.1).count();
     let runs: Vec<&RunResult> = results
@@ -446,62 +453,6 @@ pub fn predict(req: &PredictRequest, runner: &dyn Runner, quiet: bool) -> Result
     };
     io::write_json(&req.out.join("prediction.json"), &prediction)?;
     Ok(prediction)
-}
-
-/// Every job's result, from the store where it is there (reused: true), else run.
-fn run_all(
-    jobs: &[Job],
-    labels: Vec<String>,
-    store: &Store,
-    runner: &dyn Runner,
-    progress: &Progress,
-) -> Result<Vec<(RunResult, bool)>> {
-    let stored: Vec<Option<RunResult>> = jobs
-        .iter()
-        .map(|j| store.get(&j.key()).and_then(|r| r.answer(j)))
-        .collect();
-    let todo: Vec<usize> = (0..jobs.len()).filter(|&k| stored[k].is_none()).collect();
-    progress.bar.inc((jobs.len() - todo.len()) as u64);
-    let observer = Counting(BatchObserver {
-        progress,
-        store,
-        labels: todo.iter().map(|&k| labels[k].clone()).collect(),
-    });
-    let todo_jobs: Vec<Job> = todo.iter().map(|&k| jobs[k].clone()).collect();
-    let fresh = runner.run_batch(&todo_jobs, &observer);
-    if io::interrupted() {
-        return Err(Error::Interrupted);
-    }
-    if let Some(r) = fresh.iter().find(|r| r.transient) {
-        return Err(Error::config(
-            "prediction run",
-            r.failed.clone().unwrap_or_default(),
-        ));
-    }
-    let mut out: Vec<Option<(RunResult, bool)>> =
-        stored.into_iter().map(|r| r.map(|r| (r, true))).collect();
-    for (k, r) in todo.into_iter().zip(fresh) {
-        out[k] = Some((r, false));
-    }
-    Ok(out.into_iter().flatten().collect())
-}
-
-/// The calibration's observer, ticking the bar as each run finishes.
-struct Counting<'a>(BatchObserver<'a>);
-
-impl RunObserver for Counting<'_> {
-    fn started(&self, index: usize, job: &Job) {
-        self.0.started(index, job);
-    }
-
-    fn finished(&self, index: usize, job: &Job, result: &RunResult) {
-        self.0.finished(index, job, result);
-        self.0.progress.bar.inc(1);
-    }
-
-    fn status(&self, message: &str) {
-        self.0.status(message);
-    }
 }
 
 /// The band of every observable, written as `<observable>.csv` and `<observable>.svg`.

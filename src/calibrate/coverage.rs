@@ -150,6 +150,10 @@ mod tests {
                 "50 % of coefficient {k}: {c50:?}"
             );
             let h = rank_histogram(&ranks[k], 256, 4);
+            eprintln!(
+                "coefficient {k}: 90 % cover {:.3} {:?}, 50 % cover {:.3}, ranks {h:?}",
+                c90.share, c90.range_95, c50.share
+            );
             assert!(
                 h.iter().all(|&n| (30..=70).contains(&n)),
                 "ranks of {k}: {h:?}"

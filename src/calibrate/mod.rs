@@ -79,13 +79,56 @@ impl Progress {
 }
 
 /// Stores each result as it finishes and shows the runs in flight.
-pub(crate) struct BatchObserver<'a> {
+struct BatchObserver<'a> {
     /// The display.
-    pub(crate) progress: &'a Progress,
+    progress: &'a Progress,
     /// Where results go.
-    pub(crate) store: &'a Store,
+    store: &'a Store,
     /// A label per job of the batch.
-    pub(crate) labels: Vec<String>,
+    labels: Vec<String>,
+    /// Whether the bar counts runs (a prediction's), not evaluations (a calibration's).
+    count_runs: bool,
+}
+
+/// Every job's result: from the store where a complete answer is there (reused: true), else
+/// run as one batch on `runner`, each stored as it finishes. `what` names the runs in the
+/// error of a transient failure (unreadable input, I/O: not the candidate's fault).
+pub(crate) fn stored_or_run(
+    jobs: &[Job],
+    labels: &[String],
+    (store, runner): (&Store, &dyn Runner),
+    progress: &Progress,
+    count_runs: bool,
+    what: &str,
+) -> Result<Vec<(RunResult, bool)>> {
+    let stored: Vec<Option<RunResult>> = jobs
+        .iter()
+        .map(|j| store.get(&j.key()).and_then(|r| r.answer(j)))
+        .collect();
+    let todo: Vec<usize> = (0..jobs.len()).filter(|&k| stored[k].is_none()).collect();
+    if count_runs {
+        progress.bar.inc((jobs.len() - todo.len()) as u64);
+    }
+    let todo_jobs: Vec<Job> = todo.iter().map(|&k| jobs[k].clone()).collect();
+    let observer = BatchObserver {
+        progress,
+        store,
+        labels: todo.iter().map(|&k| labels[k].clone()).collect(),
+        count_runs,
+    };
+    let fresh = runner.run_batch(&todo_jobs, &observer);
+    if io::interrupted() {
+        return Err(Error::Interrupted);
+    }
+    if let Some(r) = fresh.iter().find(|r| r.transient) {
+        return Err(Error::config(what, r.failed.clone().unwrap_or_default()));
+    }
+    let mut results: Vec<Option<(RunResult, bool)>> =
+        stored.into_iter().map(|r| r.map(|r| (r, true))).collect();
+    for (k, r) in todo.into_iter().zip(fresh) {
+        results[k] = Some((r, false));
+    }
+    Ok(results.into_iter().flatten().collect())
 }
 
 impl RunObserver for BatchObserver<'_> {
@@ -125,6 +168,9 @@ impl RunObserver for BatchObserver<'_> {
         if let Some(Some(line)) = lines.get_mut(index).map(Option::take) {
             line.finish_and_clear();
             self.progress.multi.remove(&line);
+        }
+        if self.count_runs {
+            self.progress.bar.inc(1);
         }
     }
 
@@ -525,33 +571,15 @@ impl Calibration<'_> {
                 }
             }
         }
-        let stored: Vec<Option<RunResult>> = jobs
-            .iter()
-            .map(|j| self.store.get(&j.key()).and_then(|r| r.answer(j)))
-            .collect();
-        let todo: Vec<usize> = (0..jobs.len()).filter(|&k| stored[k].is_none()).collect();
-        let todo_jobs: Vec<Job> = todo.iter().map(|&k| jobs[k].clone()).collect();
-        let observer = BatchObserver {
-            progress: &self.progress,
-            store: &self.store,
-            labels: todo.iter().map(|&k| labels[k].clone()).collect(),
-        };
-        let fresh = self.runner.run_batch(&todo_jobs, &observer);
-        if io::interrupted() {
-            return Err(Error::Interrupted);
-        }
-        if let Some(r) = fresh.iter().find(|r| r.transient) {
-            // not the candidate's fault (unreadable input, I/O): stop and say so
-            return Err(Error::config(
-                "evaluation",
-                r.failed.clone().unwrap_or_default(),
-            ));
-        }
-        let mut results: Vec<Option<(RunResult, bool)>> =
-            stored.into_iter().map(|r| r.map(|r| (r, true))).collect();
-        for (k, r) in todo.into_iter().zip(fresh) {
-            results[k] = Some((r, false));
-        }
+        // a transient failure is not the candidate's fault: stop and say so
+        let results = stored_or_run(
+            &jobs,
+            &labels,
+            (&self.store, self.runner),
+            &self.progress,
+            false,
+            "evaluation",
+        )?;
         let n_targets = cfg.targets.len();
         let ensemble = cfg.search.ensemble;
         let penalty = cfg.search.failure_penalty;
@@ -574,10 +602,8 @@ impl Calibration<'_> {
             };
             for t in 0..n_targets {
                 let first = (fi * n_targets + t) * ensemble;
-                let members: Vec<&(RunResult, bool)> = results[first..first + ensemble]
-                    .iter()
-                    .map(|r| r.as_ref().expect("every job has a result"))
-                    .collect();
+                let members: Vec<&(RunResult, bool)> =
+                    results[first..first + ensemble].iter().collect();
                 let failed = members.iter().any(|(r, _)| r.failed.is_some());
                 let (ms, per_observable) = match members.as_slice() {
                     _ if failed => (penalty, [penalty; 4]),
